@@ -1,0 +1,1 @@
+"""DockAnywhere: the method as a library (no web or queue code)."""

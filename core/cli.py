@@ -1,0 +1,192 @@
+"""``dockanywhere``: inspect, augment, plot and benchmark from the command line.
+
+A user error prints one line, ``dockanywhere: error: <what is wrong>``, and
+exits 2; a traceback is a bug (``DOCKANYWHERE_DEBUG=1`` shows it anyway).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError, FileExistsError,
+                                                NotADirectoryError, PermissionError)
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected lo,hi, got {text!r}") from None
+    return lo, hi
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _add_source_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", help="source dataset (zarr directory)")
+    g = p.add_argument_group("describing a source without the 'dockanywhere' attribute")
+    g.add_argument("--describe", metavar="SPEC.yaml", help="description file (see tests/data/demogen/*.yaml)")
+    g.add_argument("--rotation", help="rotation code: quat_wxyz, quat_xyzw, rotvec, euler_xyz, euler_XYZ, rot6d")
+    g.add_argument("--state-cols", help="e.g. pos=0:3,rot=3:6,gripper=6:7")
+    g.add_argument("--action-cols", help="e.g. pos=0:3,rot=3:6,gripper=6:7")
+    g.add_argument("--action-mode", choices=["absolute", "delta"], default="absolute")
+    g.add_argument("--delta-from", choices=["previous_state", "state", "previous_target"], default="previous_state")
+    g.add_argument("--rot-delta", choices=["additive", "world", "local"], default="additive")
+    g.add_argument("--frame", choices=["world", "base"], default="world")
+    g.add_argument("--gripper-open", type=float, default=-1.0)
+    g.add_argument("--gripper-closed", type=float, default=1.0)
+
+
+def _add_augment_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("docks")
+    g.add_argument("--docks", type=int, metavar="N", help="sample N feasible docks per source episode")
+    g.add_argument("--dock", action="append", metavar="X,Y,YAW", help="explicit dock (m, m, rad); repeatable")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--distance-ratio", type=_pair, default=(0.85, 1.15), metavar="LO,HI")
+    g.add_argument("--bearing-deg", type=_pair, default=(-20.0, 20.0), metavar="LO,HI")
+    g.add_argument("--yaw-deg", type=_pair, default=(-15.0, 15.0), metavar="LO,HI")
+    g.add_argument("--budget", type=int, help="proposals per source episode (default 25 x N)")
+    g = p.add_argument_group("method")
+    g.add_argument("--threshold", type=float, default=0.1, help="skill distance threshold (m)")
+    g.add_argument("--anchor", choices=["contact", "object"], default="contact")
+    g.add_argument("--no-fine-motion", action="store_true", help="skills are only the near-target frames")
+    g.add_argument("--boundaries", type=_ints, metavar="0,S1,M2,S2", help="manual segment starts")
+    g.add_argument("--scale-frames", action="store_true", help="scale motion frame counts with path length")
+    g.add_argument("--planner", default="RRTConnect")
+    g.add_argument("--episodes", type=_ints, help="only these source episodes")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dockanywhere", description=(
+        "Turn demonstrations recorded at one docking point into physically consistent demonstrations "
+        "from many docking points (DockAnywhere)."))
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("inspect", help="episodes, segments, objects and source docks of a dataset")
+    _add_source_args(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p = sub.add_parser("augment", help="augment a source dataset to new docking points")
+    _add_source_args(p)
+    _add_augment_args(p)
+    p.add_argument("--out", required=True, help="output zarr directory")
+    p.add_argument("--report", help="write the JSON report here")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p = sub.add_parser("plot", help="draw a report's dock map")
+    p.add_argument("report")
+    p.add_argument("--out", required=True, help="PNG path")
+    p = sub.add_parser("bench", help="time augmentation per stage against a plain copy")
+    _add_source_args(p)
+    _add_augment_args(p)
+    p.add_argument("--repeat", type=int, default=3)
+    return parser
+
+
+def load_source(args):
+    """Open ``args.source`` with the description the flags or ``--describe`` give."""
+    from .dataset import description_from_flags, load_description, open_dataset
+
+    if args.describe:
+        desc = load_description(args.describe)
+    elif args.rotation:
+        desc = description_from_flags(
+            rotation=args.rotation, state_cols=args.state_cols, action_cols=args.action_cols,
+            action_mode=args.action_mode, delta_from=args.delta_from, rot_delta=args.rot_delta,
+            frame=args.frame, gripper_open=args.gripper_open, gripper_closed=args.gripper_closed)
+    else:
+        desc = None
+    return open_dataset(args.source, desc)
+
+
+def augment_config(args):
+    """An ``AugmentConfig`` from the parsed flags."""
+    from .docks.proposals import SampleSpec, parse_dock
+    from .parsing.parse import ParseConfig
+    from .parsing.segments import SegmentConfig
+    from .pipeline import AugmentConfig
+    from .planning import PlannerConfig
+    from .synthesis.actions import ActionConfig
+
+    if (args.docks is None) == (args.dock is None):
+        raise ValueError("give --docks N or one or more --dock x,y,yaw")
+    sample = docks = None
+    if args.docks is not None:
+        sample = SampleSpec(count=args.docks, distance_ratio=args.distance_ratio, bearing_deg=args.bearing_deg,
+                            yaw_deg=args.yaw_deg, seed=args.seed, budget=args.budget)
+    else:
+        docks = tuple(tuple(parse_dock(d).tolist()) for d in args.dock)
+    parse = ParseConfig(segments=SegmentConfig(threshold=args.threshold, anchor=args.anchor,
+                                               fine_motion=not args.no_fine_motion),
+                        boundaries=args.boundaries)
+    actions = ActionConfig(planner=PlannerConfig(planner=args.planner, seed=args.seed),
+                           scale_frames=args.scale_frames)
+    return AugmentConfig(docks=docks, sample=sample, parse=parse, actions=actions, episodes=args.episodes)
+
+
+def cmd_inspect(args) -> int:
+    from .inspect import inspect_dataset, format_inspection
+
+    info = inspect_dataset(load_source(args))
+    print(json.dumps(info, indent=1) if args.json else format_inspection(info))
+    return 0
+
+
+def cmd_augment(args) -> int:
+    from .pipeline import augment, write_json_atomic
+
+    cfg = augment_config(args)
+    report = augment(load_source(args), args.out, cfg, overwrite=args.overwrite, progress=not args.no_progress)
+    if args.report:
+        write_json_atomic(args.report, report)
+    n_rej = sum(1 for r in report["rejected"] if r["reason"] != "budget")
+    print(f"wrote {args.out}: {len(report['episodes'])} episodes, {n_rej} docks refused, "
+          f"{report['timing']['total']:.2f} s")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .viz.dock_map import plot_dock_map
+
+    try:
+        with open(args.report) as f:
+            report = json.load(f)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{args.report}: not a JSON report ({e.msg} at line {e.lineno})") from None
+    print(plot_dock_map(report, args.out))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    print(json.dumps(run_bench(load_source(args), augment_config(args), repeat=args.repeat), indent=1))
+    return 0
+
+
+COMMANDS = {"inspect": cmd_inspect, "augment": cmd_augment, "plot": cmd_plot, "bench": cmd_bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except USER_ERRORS as e:
+        if os.environ.get("DOCKANYWHERE_DEBUG"):
+            raise
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"dockanywhere: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dockanywhere: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,295 @@
+"""The augmentation job: read -> parse -> propose docks -> feasibility / replan ->
+synthesize -> write, with a report of what was accepted, refused and why.
+
+``augment`` runs a whole dataset in one process; ``EpisodeAugmenter`` does one
+source episode, so a queue can fan a job out per episode and assemble after.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .dataset import DatasetError, DatasetWriter, SourceDataset
+from .docks.feasibility import BUDGET, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
+from .docks.proposals import SampleSpec, sample_docks
+from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
+from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
+from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
+from .synthesis.observations import SyntheticEpisode, synthesize
+
+STAGES = ("read", "parse", "replan", "synthesize", "visibility", "write")
+
+
+class AugmentError(ValueError):
+    """The job cannot produce a dataset; the message is one line naming why."""
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Either explicit ``docks`` (each ``(x, y, yaw)`` world, applied to every
+    source episode) or a ``sample`` spec (count docks per source episode)."""
+
+    docks: tuple[tuple[float, float, float], ...] | None = None
+    sample: SampleSpec | None = None
+    parse: ParseConfig = field(default_factory=ParseConfig)
+    actions: ActionConfig = field(default_factory=ActionConfig)
+    visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
+    collision_margin: float = 0.0
+    scene_voxel: float = 0.01
+    episodes: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if (self.docks is None) == (self.sample is None):
+            raise ValueError("give either explicit docks or a sampling spec, not both or neither")
+        if self.docks is not None:
+            if len(self.docks) == 0:
+                raise ValueError("docks: the list is empty")
+            for d in self.docks:
+                if len(d) != 3 or not np.isfinite(np.asarray(d, dtype=np.float64)).all():
+                    raise ValueError(f"dock {list(d)}: expected three finite numbers x, y, yaw")
+        if self.collision_margin < 0 or self.scene_voxel < 0:
+            raise ValueError("collision_margin and scene_voxel must be >= 0")
+
+
+def robot_config_from_attrs(attrs) -> RobotConfig:
+    """The planning robot described by a dataset attribute's ``robot`` entry."""
+    spec = attrs.robot
+    kw = {"mount": tuple(spec.mount), "ee_rotation": tuple(spec.ee_rotation)}
+    if spec.urdf:
+        kw["urdf"] = spec.urdf
+        kw["name"] = spec.name or "custom"
+    if spec.ee_frame:
+        kw["ee_frame"] = spec.ee_frame
+    if spec.base_frame:
+        kw["base_frame"] = spec.base_frame
+    return RobotConfig(**kw)
+
+
+class Timer:
+    """Accumulates seconds per stage; ``with timer("parse"): ...``."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, float] = defaultdict(float)
+        self.laps: dict[str, float] = {}
+        self.last = 0.0
+        self._stage = ""
+
+    def __call__(self, stage: str) -> Timer:
+        self._stage = stage
+        return self
+
+    def __enter__(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def __exit__(self, *exc) -> None:
+        self.last = time.perf_counter() - self._t0
+        self.total[self._stage] += self.last
+        self.laps[self._stage] = self.laps.get(self._stage, 0.0) + self.last
+
+    def lap(self) -> dict[str, float]:
+        """Seconds per stage since the previous ``lap()``."""
+        out, self.laps = self.laps, {}
+        return out
+
+
+@dataclass
+class Accepted:
+    """One output episode before writing."""
+
+    source_episode: int
+    dock: np.ndarray
+    episode: SyntheticEpisode
+    actions: GeneratedActions
+    checks: dict
+    stages_s: dict
+
+
+class EpisodeAugmenter:
+    """Everything about one source episode that every dock shares."""
+
+    def __init__(self, source: SourceDataset, index: int, cfg: AugmentConfig, robot: RobotModel,
+                 timer: Timer) -> None:
+        self.cfg, self.robot, self.timer, self.attrs = cfg, robot, timer, source.attrs
+        timer.lap()
+        with timer("read"):
+            self.episode = source.episode(index)
+        with timer("parse"):
+            self.parsed: ParsedEpisode = parse_episode(self.episode, source.attrs, cfg.parse)
+            masks, objs = self.parsed.masks, self.parsed.objects
+            held0 = masks.moving[0] | (objs.labels0 == 1)
+            self.scene = SceneObstacles.from_points(self.episode.point_cloud[0, ~held0, :3], voxel=cfg.scene_voxel)
+        self.index = index
+        self.source_dock = np.asarray(self.episode.base_pose, dtype=np.float64)
+        self.target_xy = self.parsed.anchors[0, :2]
+        self.source_state_pos = self.parsed.ee_poses[:, :3, 3]
+        self.setup_s = timer.lap()
+
+    def try_dock(self, dock: np.ndarray) -> Accepted:
+        """Generate the episode at ``dock`` ``(3,)``; raises ``Infeasible``."""
+        self.timer.lap()
+        with self.timer("replan"):
+            checker = CollisionChecker(self.robot, dock, self.scene, margin=self.cfg.collision_margin)
+            gen = generate_actions(self.parsed, self.robot, checker, self.source_dock, dock, self.cfg.actions,
+                                   joint_pos=self.episode.joint_pos)
+        with self.timer("synthesize"):
+            syn = synthesize(self.episode, self.parsed, gen, self.attrs, robot=self.robot,
+                             source_dock=self.source_dock, dock=dock)
+            new_pos = self.attrs.state.poses(syn.state, self.attrs.rotation)[:, :3, 3]
+            check_steps(new_pos, self.source_state_pos, self.cfg.actions.max_step_factor)
+        checks = {}
+        with self.timer("visibility"):
+            checks[VISIBILITY] = self._visibility(syn, gen)
+        return Accepted(self.index, np.asarray(dock, dtype=np.float64), syn, gen, checks, self.timer.lap())
+
+    def _visibility(self, syn: SyntheticEpisode, gen: GeneratedActions) -> dict | str:
+        camera = self.attrs.camera
+        if camera is None:
+            return "skipped: the source has no camera attribute"
+        objs, masks = self.parsed.objects, self.parsed.masks
+        targets, src_occ, new_occ = [], [], []
+        for seg in gen.segments:
+            if seg["kind"] != "skill":
+                continue
+            o = seg["output"][0]
+            t = int(gen.source_frame[o])
+            stage = next((s.stage for s in self.parsed.skills if s.start == seg["source"][0]), 0) or 0
+            k = self.parsed.stage_objects[min(stage, len(self.parsed.stage_objects) - 1)]
+            if k is None:
+                continue
+            on = (masks.labels[t] == objs.labels[k]) & ~masks.moving[t]
+            targets.append(self.episode.point_cloud[t, on, :3])
+            src_occ.append(self.episode.point_cloud[t, masks.moving[t], :3])
+            # the robot as it stands at the new dock one frame before the skill
+            prev = max(o - 1, 0)
+            new_occ.append(syn.point_cloud[prev, masks.moving[gen.source_frame[prev]], :3])
+        if not targets:
+            return "skipped: no segmented target object"
+        return check_visibility(camera, targets, src_occ, new_occ, self.cfg.visibility)
+
+    def proposals(self) -> Iterable[np.ndarray]:
+        if self.cfg.docks is not None:
+            return (np.asarray(d, dtype=np.float64) for d in self.cfg.docks)
+        return sample_docks(self.cfg.sample, self.source_dock, self.target_xy, self.index)
+
+    def run(self, on_result: Callable[[Accepted | dict], None]) -> None:
+        """Try proposals until the count is met (sampling) or the list ends (explicit)."""
+        want = self.cfg.sample.count if self.cfg.sample is not None else None
+        got = tried = 0
+        for dock in self.proposals():
+            tried += 1
+            try:
+                on_result(self.try_dock(dock))
+                got += 1
+            except Infeasible as e:
+                self.timer.lap()
+                on_result({"source_episode": self.index, "dock": _r(dock), "reason": e.reason, "detail": e.detail})
+            if want is not None and got >= want:
+                return
+        if want is not None:
+            on_result({"source_episode": self.index, "dock": None, "reason": BUDGET,
+                       "detail": f"accepted {got} of {want} docks after {tried} proposals (budget {tried})"})
+
+
+def _r(dock) -> list[float]:
+    return [round(float(v), 6) for v in dock]
+
+
+def _episode_report(acc: Accepted, start: int, write_s: float) -> dict:
+    n = len(acc.episode.state)
+    return {
+        "source_episode": acc.source_episode,
+        "dock": _r(acc.dock),
+        "frames": [start, start + n],
+        "segments": acc.actions.segments,
+        "checks": acc.checks,
+        "ee_path": np.round(acc.actions.poses[:, :2, 3], 4).tolist(),
+        "stages_ms": {k: round(v * 1000, 3) for k, v in (acc.stages_s | {"write": write_s}).items()},
+    }
+
+
+def write_json_atomic(path: str | os.PathLike, obj: dict) -> None:
+    """Write JSON under a temporary name, then rename: never a half-written report."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConfig, *, overwrite: bool = False,
+            progress: bool = True, on_progress: Callable[[float, str], None] | None = None) -> dict:
+    """Augment ``source`` into a new dataset at ``out_path``; returns the report dict."""
+    from tqdm import tqdm
+
+    t_job = time.perf_counter()
+    timer = Timer()
+    robot = RobotModel.from_config(robot_config_from_attrs(source.attrs))
+    indices = list(cfg.episodes) if cfg.episodes is not None else list(range(source.num_episodes))
+    for i in indices:
+        if not 0 <= i < source.num_episodes:
+            raise AugmentError(f"episode {i}: the source has {source.num_episodes} episodes")
+    per_ep = cfg.sample.count if cfg.sample is not None else len(cfg.docks)
+    report = {"source": str(source.path), "episodes": [], "rejected": [], "source_episodes": []}
+    bar = tqdm(total=len(indices) * per_ep, unit="ep", desc="augment", disable=not progress)
+    attrs = source.attrs
+    writer = DatasetWriter(out_path, attrs, overwrite=overwrite)
+    cursor = 0
+
+    def on_result(res) -> None:
+        nonlocal cursor
+        if isinstance(res, Accepted):
+            with timer("write"):
+                e = res.episode
+                writer.add_episode(e.point_cloud, e.state, e.action, base_pose=res.dock,
+                                   source_episode=res.source_episode, point_label=e.point_label,
+                                   joint_pos=e.joint_pos, env_seed=source_env_seed)
+            report["episodes"].append(_episode_report(res, cursor, timer.last))
+            cursor += len(e.state)
+            bar.update(1)
+        else:
+            report["rejected"].append(res)
+            if res["reason"] == BUDGET:
+                bar.update(per_ep - sum(1 for x in report["episodes"] if x["source_episode"] == res["source_episode"]))
+        done = bar.n / max(bar.total, 1)
+        if on_progress:
+            on_progress(done, "augment")
+
+    try:
+        with writer:
+            for i in indices:
+                aug = EpisodeAugmenter(source, i, cfg, robot, timer)
+                source_env_seed = aug.episode.env_seed
+                report["source_episodes"].append(aug.parsed.summary() | {
+                    "dock": _r(aug.source_dock),
+                    "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()}})
+                aug.run(on_result)
+            if not report["episodes"]:
+                raise AugmentError(_nothing_accepted(report["rejected"]))
+    except DatasetError as e:
+        raise AugmentError(str(e)) from None
+    finally:
+        bar.close()
+    report["timing"] = {k: round(v, 4) for k, v in timer.total.items()} | {
+        "total": round(time.perf_counter() - t_job, 4)}
+    report["feasibility"] = {"visibility": "checked" if attrs.camera is not None
+                             else "skipped: the source has no camera attribute",
+                             "reachability": "IK for every skill frame", "collision": "replanned with OMPL"}
+    report["output"] = str(out_path)
+    return report
+
+
+def _nothing_accepted(rejected: list[dict]) -> str:
+    counts: dict[str, int] = defaultdict(int)
+    for r in rejected:
+        counts[r["reason"]] += 1
+    first = next((r for r in rejected if r["reason"] != BUDGET), rejected[0] if rejected else None)
+    why = ", ".join(f"{n} {k}" for k, n in counts.items())
+    detail = f"; first: {first['reason']}: {first['detail']}" if first else ""
+    return f"no dock was accepted ({why}){detail}"

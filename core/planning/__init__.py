@@ -1,0 +1,25 @@
+"""Joint-space motion planning (OMPL) and end-effector-uniform retiming."""
+
+from dockanywhere.core.planning.planner import (
+    PLANNERS,
+    PlannerConfig,
+    PlanningError,
+    densify,
+    ee_path_length,
+    plan_joint_path,
+    plan_segment,
+    retime_uniform,
+    scaled_frame_count,
+)
+
+__all__ = [
+    "PLANNERS",
+    "PlannerConfig",
+    "PlanningError",
+    "densify",
+    "ee_path_length",
+    "plan_joint_path",
+    "plan_segment",
+    "retime_uniform",
+    "scaled_frame_count",
+]

@@ -1,0 +1,216 @@
+"""Joint-space motion planning (OMPL 2.0) and end-effector-uniform retiming.
+
+Paths are ``(K, dof) float64`` joint waypoints in radians (``RobotModel.joint_names`` order);
+consecutive waypoints of a returned path differ by at most ``PlannerConfig.resolution`` rad in
+every joint, and every waypoint was checked with ``CollisionChecker.valid_batch``.
+
+OMPL is seeded with ``ompl.util.RNG.setSeed(cfg.seed + 1)`` (0 means "random" to OMPL) right before each planner is built,
+which makes the result a function of the inputs and the seed (unless the time limit is hit).
+The RNG seed and log level are process-global in OMPL: do not plan from several threads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from dockanywhere.core import frames
+from dockanywhere.core.robot.collision import CollisionChecker
+from dockanywhere.core.robot.model import RobotModel
+
+#: Planners of ``ompl.geometric`` that :class:`PlannerConfig` accepts (when the module has them).
+PLANNERS = ("RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar")
+#: metres of end-effector motion counted per radian of end-effector rotation in retiming
+ROT_WEIGHT_M_PER_RAD = 0.1
+
+
+class PlanningError(RuntimeError):
+    """No valid path: ``reason`` is "collision" (start/goal/base invalid) or "planning"."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason, self.detail = reason, detail
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """planner: name in :data:`PLANNERS`; time_limit_s: OMPL solve time (s; optimizing planners
+    use all of it); simplify: shortcut + smooth the OMPL path; resolution: largest joint step
+    (rad) between checked states; seed: OMPL RNG seed."""
+
+    planner: str = "RRTConnect"
+    time_limit_s: float = 0.5
+    simplify: bool = True
+    resolution: float = 0.02
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        import ompl.geometric as og
+
+        if self.planner not in PLANNERS or not hasattr(og, self.planner):
+            have = [p for p in PLANNERS if hasattr(og, p)]
+            raise ValueError(f"unknown planner {self.planner!r} (available: {', '.join(have)})")
+        if not (math.isfinite(self.time_limit_s) and self.time_limit_s > 0):
+            raise ValueError(f"time_limit_s must be > 0, got {self.time_limit_s!r}")
+        if not (math.isfinite(self.resolution) and 0 < self.resolution <= 0.5):
+            raise ValueError(f"resolution must be in (0, 0.5] rad, got {self.resolution!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {self.seed!r}")
+
+
+def densify(path, resolution: float) -> np.ndarray:
+    """Insert joint-space points so no joint moves more than ``resolution`` rad per step.
+
+    path: (K, dof) rad. Returns (K', dof) float64 that keeps every input waypoint exactly."""
+    path = np.asarray(path, dtype=np.float64)
+    if len(path) < 2:
+        return path.copy()
+    steps = np.maximum(1, np.ceil(np.abs(np.diff(path, axis=0)).max(axis=1) / resolution)).astype(int)
+    parts = [path[:1]]
+    for a, b, n in zip(path[:-1], path[1:], steps, strict=True):
+        t = np.arange(1, n + 1)[:, None] / n
+        parts.append(a + t * (b - a))
+    out = np.concatenate(parts)
+    out[np.cumsum(steps)] = path[1:]  # exact waypoints (no rounding drift)
+    return out
+
+
+def _check_endpoints(checker: CollisionChecker, q_start: np.ndarray, q_goal: np.ndarray) -> None:
+    if checker.base_in_collision():
+        raise PlanningError("collision", "the robot base at this dock is inside scene points")
+    ok = checker.valid_batch(np.stack([q_start, q_goal]))
+    for name, q, good in (("start", q_start, ok[0]), ("goal", q_goal, ok[1])):
+        if not good:
+            raise PlanningError("collision", f"{name} configuration is invalid: {checker.why_invalid(q)}")
+
+
+def plan_joint_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig | None = None) -> np.ndarray:
+    """Collision-free joint path from ``q_start`` to ``q_goal`` ((dof,) rad each).
+
+    Tries the straight joint-space segment first; otherwise plans with OMPL. Returns a
+    (K, dof) float64 path with ``path[0] == q_start`` and ``path[-1] == q_goal`` exactly.
+    Raises :class:`PlanningError`.
+    """
+    cfg = cfg or PlannerConfig()
+    dof = checker.model.dof
+    q_start = np.asarray(q_start, dtype=np.float64).reshape(dof)
+    q_goal = np.asarray(q_goal, dtype=np.float64).reshape(dof)
+    _check_endpoints(checker, q_start, q_goal)
+    direct = densify(np.stack([q_start, q_goal]), cfg.resolution)
+    if checker.valid_batch(direct).all():
+        return direct
+    path = densify(_ompl_solve(checker, q_start, q_goal, cfg), cfg.resolution)
+    path[0], path[-1] = q_start, q_goal
+    if not checker.valid_batch(path).all():
+        raise PlanningError("planning", "the OMPL path failed dense re-verification")
+    return path
+
+
+def _make_motion_validator(ob, si, checker: CollisionChecker, resolution: float, dof: int):
+    """An OMPL MotionValidator that checks a whole edge with one ``valid_batch`` call."""
+
+    class BatchMotionValidator(ob.MotionValidator):
+        def checkMotion(self, s1, s2, *_):  # noqa: N802 (OMPL's name)
+            a = np.array([s1[i] for i in range(dof)])
+            b = np.array([s2[i] for i in range(dof)])
+            return bool(checker.valid_batch(densify(np.stack([a, b]), resolution)[1:]).all())
+
+    return BatchMotionValidator(si)
+
+
+def _ompl_solve(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig) -> np.ndarray:
+    """Waypoints (K, dof) of an OMPL solution, or PlanningError("planning")."""
+    import ompl.base as ob
+    import ompl.geometric as og
+    import ompl.util as ou
+
+    ou.setLogLevel(ou.LOG_NONE)
+    ou.RNG.setSeed(cfg.seed + 1)  # OMPL treats seed 0 as "random"
+    model, dof = checker.model, checker.model.dof
+    space = ob.RealVectorStateSpace(dof)
+    bounds = ob.RealVectorBounds(dof)
+    for i in range(dof):
+        bounds.setLow(i, float(model.lower[i]))
+        bounds.setHigh(i, float(model.upper[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    si = ss.getSpaceInformation()
+    ss.setStateValidityChecker(lambda s: checker.is_valid([s[i] for i in range(dof)]))
+    validator = _make_motion_validator(ob, si, checker, cfg.resolution, dof)
+    si.setMotionValidator(validator)
+    start, goal = space.allocState(), space.allocState()
+    for i in range(dof):
+        start[i], goal[i] = float(q_start[i]), float(q_goal[i])
+    ss.setStartAndGoalStates(start, goal)
+    ss.setPlanner(getattr(og, cfg.planner)(si))
+    ss.solve(cfg.time_limit_s)
+    if not ss.haveExactSolutionPath():
+        raise PlanningError("planning", f"{cfg.planner} found no path within {cfg.time_limit_s} s")
+    path = ss.getSolutionPath()
+    if cfg.simplify:
+        og.PathSimplifier(si).simplifyMax(path)
+    return np.array([[path.getState(k)[i] for i in range(dof)] for k in range(path.getStateCount())])
+
+
+def _ee_arclength(path: np.ndarray, model: RobotModel, dock, rot_weight: float) -> np.ndarray:
+    """(K,) cumulative EE path length (m + rot_weight * rad) along ``path`` (K, dof)."""
+    T = model.fk(path, dock)
+    step = frames.pose_step_lengths(T)
+    if rot_weight:
+        step = step + rot_weight * frames.rotation_angles_between(T[:-1, :3, :3], T[1:, :3, :3])
+    return np.concatenate([[0.0], np.cumsum(step)])
+
+
+def retime_uniform(path, model: RobotModel, dock, n_frames: int, *, include_start: bool) -> np.ndarray:
+    """Sample ``path`` (K, dof) rad so that the end effector moves at uniform speed.
+
+    The parameter s in [0, 1] is the cumulative EE translation (m) plus
+    ``ROT_WEIGHT_M_PER_RAD`` x rotation (rad), from FK on the path densified to 0.01 rad
+    (joint-space length when the EE does not move). Frames sit at s_i = i / n_frames
+    (include_start) or (i + 1) / (n_frames + 1) (i = 0..n_frames-1): the goal is never
+    included. Returns (n_frames, dof) float64 rad.
+    """
+    path = np.asarray(path, dtype=np.float64)
+    if n_frames < 0:
+        raise ValueError(f"n_frames must be >= 0, got {n_frames}")
+    if n_frames == 0:
+        return np.zeros((0, path.shape[1]))
+    dense = densify(path, 0.01)
+    s = _ee_arclength(dense, model, dock, ROT_WEIGHT_M_PER_RAD)
+    if s[-1] < 1e-9:
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    if s[-1] < 1e-12:
+        return np.repeat(dense[:1], n_frames, axis=0)
+    i = np.arange(n_frames)
+    targets = s[-1] * (i / n_frames if include_start else (i + 1) / (n_frames + 1))
+    idx = np.clip(np.searchsorted(s, targets, side="right") - 1, 0, len(s) - 2)
+    w = ((targets - s[idx]) / np.maximum(s[idx + 1] - s[idx], 1e-15))[:, None]
+    return dense[idx] + np.clip(w, 0.0, 1.0) * (dense[idx + 1] - dense[idx])
+
+
+def ee_path_length(path, model: RobotModel, dock) -> float:
+    """End-effector translation length (m) along a joint path (K, dof) rad at ``dock`` (3,)."""
+    return float(_ee_arclength(densify(path, 0.01), model, dock, 0.0)[-1])
+
+
+def scaled_frame_count(path, model: RobotModel, dock, source_frames: int, source_length_m: float,
+                       *, min_frames: int = 1, max_frames: int | None = None) -> int:
+    """Frame count of a motion segment scaled with its EE translation length.
+
+    round(source_frames * length(path) / source_length_m), clipped to [min_frames, max_frames]
+    (max default 4 x source_frames); source_frames when source_length_m is ~0."""
+    if source_length_m <= 1e-6:
+        n = source_frames
+    else:
+        n = round(source_frames * ee_path_length(path, model, dock) / source_length_m)
+    hi = max_frames if max_frames is not None else max(min_frames, 4 * source_frames)
+    return int(min(max(n, min_frames), hi))
+
+
+def plan_segment(checker: CollisionChecker, q_start, q_goal, n_frames: int, *, include_start: bool,
+                 cfg: PlannerConfig | None = None) -> np.ndarray:
+    """Plan from q_start to q_goal ((dof,) rad) and retime: (n_frames, dof) float64 rad."""
+    path = plan_joint_path(checker, q_start, q_goal, cfg)
+    return retime_uniform(path, checker.model, checker.dock, n_frames, include_start=include_start)

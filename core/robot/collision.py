@@ -1,0 +1,351 @@
+"""Cheap collision geometry for planning: a sphere model of the arm and a point-cloud scene.
+
+* :func:`sphere_model` fits a few spheres per link to the URDF collision geometry (once per
+  model, cached). Sphere centres are stored in the frame of the link's **parent joint**
+  (pinocchio ``oMi``), so one forward-kinematics pass places them all.
+* Self-collision pairs are links that are neither rigidly attached nor joined by one joint,
+  minus pairs the robot's SRDF disables (found at ``<urdf dir>/../srdf/<urdf stem>.srdf``) and
+  pairs whose spheres already touch at ``model.neutral``.
+* :class:`SceneObstacles` is a voxel-downsampled world point cloud in a ``cKDTree``.
+* :class:`CollisionChecker` tests joint configurations at one dock. Spheres on the base link
+  (parent joint 0, i.e. fixed to the dock) are not tested against the scene during planning:
+  :meth:`CollisionChecker.base_in_collision` tests them once (a dock inside an obstacle).
+
+The caller must remove the robot's own points from the scene cloud.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from dockanywhere.core import frames
+from dockanywhere.core.robot.model import RobotModel
+
+
+@dataclasses.dataclass(frozen=True)
+class SphereModel:
+    """Spheres of one robot (S spheres, P self-collision pairs).
+
+    joint: (S,) int, pinocchio parent joint of each sphere (0 = fixed to the arm base).
+    link: (S,) int, index into ``link_names``; center: (S, 3) float64 m in the joint frame;
+    radius: (S,) float64 m; pairs: (P, 2) int sphere indices tested for self-collision.
+    """
+
+    link_names: tuple[str, ...]
+    joint: np.ndarray
+    link: np.ndarray
+    center: np.ndarray
+    radius: np.ndarray
+    pairs: np.ndarray
+
+    @property
+    def moving(self) -> np.ndarray:
+        """(S,) bool: spheres that move with the joints (tested against the scene)."""
+        return self.joint > 0
+
+
+def _shape_points(geom) -> np.ndarray:
+    """Surface points (N, 3) of one coal shape in its own frame: vertices + triangle centroids."""
+    name = type(geom).__name__
+    if name.startswith("BVH") or name.startswith("Convex"):
+        v = np.asarray(geom.vertices(), dtype=np.float64)
+        tri = np.array([[t[0], t[1], t[2]] for t in (geom.tri_indices(i) for i in range(geom.num_tris))])
+        return np.concatenate([v, v[tri].mean(axis=1)]) if len(tri) else v
+    g = np.stack(np.meshgrid(*[np.linspace(-1, 1, 5)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    g = g[np.abs(g).max(axis=1) == 1.0]  # cube surface grid
+    if name == "Box":
+        return g * np.asarray(geom.halfSide)
+    if name == "Sphere":
+        return geom.radius * g / np.linalg.norm(g, axis=1, keepdims=True)
+    if name in ("Cylinder", "Capsule"):
+        r, h = geom.radius, geom.halfLength
+        ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        ring = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros_like(ang)], 1)
+        z = np.linspace(-h - (r if name == "Capsule" else 0), h + (r if name == "Capsule" else 0), 7)
+        return np.concatenate([ring + [0, 0, zi] for zi in z])
+    raise ValueError(f"unsupported collision shape {name}")
+
+
+def _fit_bins(pts: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cut ``pts`` (N, 3) into n slabs along its principal axis; one bounding sphere per slab."""
+    mean = pts.mean(axis=0)
+    axes = np.linalg.svd(pts - mean, full_matrices=False)[2]
+    local = (pts - mean) @ axes.T
+    t = local[:, 0]
+    edges = np.linspace(t.min(), t.max() + 1e-12, n + 1)
+    centers, radii = [], []
+    for k in range(n):
+        sel = local[(t >= edges[k]) & (t <= edges[k + 1])]
+        if not len(sel):
+            continue
+        c = 0.5 * (sel.min(axis=0) + sel.max(axis=0))
+        centers.append(mean + c @ axes)
+        radii.append(np.linalg.norm(sel - c, axis=1).max())
+    return np.array(centers), np.array(radii)
+
+
+def fit_spheres(points: np.ndarray, max_spheres: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres covering ``points`` (N, 3): centres (n, 3) and radii (n,), same frame and units.
+
+    Tries 1..max_spheres slabs along the principal axis and keeps the one with the smallest
+    largest radius plus 5 mm per sphere (tight spheres, few of them)."""
+    best = None
+    for n in range(1, max_spheres + 1):
+        c, r = _fit_bins(points, n)
+        cost = float(r.max()) + 0.005 * len(r)
+        if best is None or cost < best[0]:
+            best = (cost, c, r)
+    return best[1], best[2]
+
+
+def _link_points(model: RobotModel) -> dict[int, tuple[int, np.ndarray]]:
+    """link index -> (parent joint, (N, 3) surface points in that joint's frame)."""
+    fid_to_link = {f: i for i, f in enumerate(model.link_fids)}
+    out: dict[int, tuple[int, list]] = {}
+    for go in model.collision_model.geometryObjects:
+        link = fid_to_link.get(go.parentFrame)
+        if link is None:
+            continue
+        pts = frames.transform_points(go.placement.homogeneous, _shape_points(go.geometry))
+        out.setdefault(link, (go.parentJoint, []))[1].append(pts)
+    return {k: (j, np.concatenate(p)) for k, (j, p) in out.items()}
+
+
+def _srdf_disabled(model: RobotModel) -> set[frozenset[str]]:
+    urdf = Path(model.urdf_path)
+    srdf = urdf.parent.parent / "srdf" / (urdf.stem + ".srdf")
+    if not srdf.is_file():
+        return set()
+    root = ET.parse(srdf).getroot()
+    return {frozenset((e.get("link1"), e.get("link2"))) for e in root.iter("disable_collisions")}
+
+
+def _self_pairs(model: RobotModel, joint, link, center, radius) -> np.ndarray:
+    """Sphere index pairs (P, 2) to test for self-collision (see the module docstring)."""
+    parents = list(model.pin_model.parents)
+    disabled = _srdf_disabled(model)
+    world = _joint_poses(model, model.neutral[None])[0]
+    wc = np.einsum("sab,sb->sa", world[joint, :3, :3], center) + world[joint, :3, 3]
+    pairs = []
+    links = sorted(set(link.tolist()))
+    for a in links:
+        for b in links:
+            ja, jb = int(joint[link == a][0]), int(joint[link == b][0])
+            if b <= a or ja == jb or parents[ja] == jb or parents[jb] == ja:
+                continue
+            if frozenset((model.link_names[a], model.link_names[b])) in disabled:
+                continue
+            ia, ib = np.nonzero(link == a)[0], np.nonzero(link == b)[0]
+            I, J = np.repeat(ia, len(ib)), np.tile(ib, len(ia))
+            if np.any(np.linalg.norm(wc[I] - wc[J], axis=1) < radius[I] + radius[J]):
+                continue  # touching at the home pose: not a meaningful pair for spheres
+            pairs.append(np.stack([I, J], 1))
+    return np.concatenate(pairs) if pairs else np.zeros((0, 2), dtype=int)
+
+
+@functools.cache
+def sphere_model(model: RobotModel) -> SphereModel:
+    """Fit (once per model, cached) the sphere model of ``model``'s collision geometry."""
+    joint, link, center, radius = [], [], [], []
+    for li, (j, pts) in sorted(_link_points(model).items()):
+        c, r = fit_spheres(pts)
+        joint += [j] * len(r)
+        link += [li] * len(r)
+        center.append(c)
+        radius.append(r)
+    joint, link = np.array(joint), np.array(link)
+    center, radius = np.concatenate(center), np.concatenate(radius)
+    pairs = _self_pairs(model, joint, link, center, radius)
+    return SphereModel(tuple(model.link_names), joint, link, center, radius, pairs)
+
+
+def _joint_poses(model: RobotModel, qs: np.ndarray) -> np.ndarray:
+    """(K, njoints, 4, 4) ``origin_T_joint`` for configurations ``qs`` (K, dof) (index 0 = identity)."""
+    m, d = model.pin_model, model.data
+    nj = m.njoints
+    out = np.empty((len(qs), nj, 4, 4))
+    out[:, 0] = np.eye(4)
+    fk = pin.forwardKinematics
+    for k, q in enumerate(qs):
+        fk(m, d, q)
+        oMi = d.oMi
+        for j in range(1, nj):
+            out[k, j] = oMi[j].homogeneous
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneObstacles:
+    """Static obstacles: ``points`` (M, 3) float64 world m (voxel-downsampled) and their kd-tree."""
+
+    points: np.ndarray
+    tree: cKDTree | None
+    voxel: float
+
+    @classmethod
+    def from_points(cls, points, voxel: float = 0.01) -> SceneObstacles:
+        """Build from world points (M, 3) m; one centroid per ``voxel`` (m) cube (0 = keep all)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        p = p[np.isfinite(p).all(axis=1)]
+        if voxel > 0 and len(p):
+            _, inv, cnt = np.unique(np.floor(p / voxel).astype(np.int64), axis=0,
+                                    return_inverse=True, return_counts=True)
+            inv = inv.reshape(-1)
+            p = np.stack([np.bincount(inv, p[:, i]) for i in range(3)], 1) / cnt[:, None]
+        return cls(p, cKDTree(p) if len(p) else None, float(voxel))
+
+    def without(self, mask) -> SceneObstacles:
+        """A copy without the points where ``mask`` (M,) bool is True."""
+        keep = self.points[~np.asarray(mask, dtype=bool)]
+        return SceneObstacles(keep, cKDTree(keep) if len(keep) else None, self.voxel)
+
+
+class _Broadphase:
+    """Coarse occupancy grid of scene points dilated by ``reach`` m: a sphere centre in an empty
+    cell cannot be within ``reach`` of any point, so only centres in full cells go to the kd-tree."""
+
+    def __init__(self, points: np.ndarray, reach: float, cell: float = 0.04) -> None:
+        w = int(np.ceil(reach / cell))
+        self.cell = cell
+        self.origin = points.min(axis=0) - (w + 1) * cell
+        idx = np.floor((points - self.origin) / cell).astype(np.int64)
+        self.dims = idx.max(axis=0) + w + 2
+        grid = np.zeros(self.dims, dtype=bool)
+        grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        self.grid = ndimage.binary_dilation(grid, structure=np.ones((2 * w + 1,) * 3, dtype=bool))
+
+    def candidates(self, centers: np.ndarray) -> np.ndarray:
+        """(N,) bool for centres (N, 3): True where a scene point may be within ``reach``."""
+        idx = np.floor((centers - self.origin) / self.cell).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < self.dims), axis=1)
+        out = np.zeros(len(centers), dtype=bool)
+        i = idx[inside]
+        out[inside] = self.grid[i[:, 0], i[:, 1], i[:, 2]]
+        return out
+
+
+class CollisionChecker:
+    """Validity of joint configurations (dof,) rad of ``model`` docked at ``dock`` (3,).
+
+    margin: extra clearance (m) required between robot spheres and scene points.
+    allowed_points_mask: optional (M,) bool over ``scene.points``; True points are ignored.
+    """
+
+    def __init__(self, model: RobotModel, dock, scene: SceneObstacles | None = None,
+                 margin: float = 0.0, allowed_points_mask=None) -> None:
+        self.model, self.dock, self.margin = model, np.asarray(dock, dtype=np.float64), float(margin)
+        self.spheres = sphere_model(model)
+        self.world_T_origin = model.world_T_origin(self.dock)
+        if scene is not None and allowed_points_mask is not None:
+            scene = scene.without(allowed_points_mask)
+        self._set_scene(scene)
+        sp = self.spheres
+        self._mov = np.nonzero(sp.moving)[0]
+        self._pi, self._pj = sp.pairs[:, 0], sp.pairs[:, 1]
+        self._rsum = sp.radius[self._pi] + sp.radius[self._pj]
+
+    def _set_scene(self, scene: SceneObstacles | None) -> None:
+        self.scene = scene
+        self._reach = float(self.spheres.radius.max()) + self.margin + 1e-6
+        has = scene is not None and scene.tree is not None
+        self._broad = _Broadphase(scene.points, self._reach) if has else None
+
+    def sphere_centers(self, qs) -> np.ndarray:
+        """World sphere centres (K, S, 3) float64 m for configurations ``qs`` (K, dof) rad."""
+        H = self.world_T_origin @ _joint_poses(self.model, np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof))
+        H = H[:, self.spheres.joint]
+        return np.einsum("ksab,sb->ksa", H[:, :, :3, :3], self.spheres.center) + H[:, :, :3, 3]
+
+    def _scene_gap(self, c: np.ndarray, bound: float = np.inf) -> np.ndarray:
+        """(K, S_moving) distance from moving spheres to the nearest scene point minus r + margin."""
+        r = self.spheres.radius[self._mov] + self.margin
+        cm = c[:, self._mov].reshape(-1, 3)
+        d = np.full(len(cm), np.inf)
+        if self._broad is not None:
+            near = self._broad.candidates(cm) if np.isfinite(bound) else np.ones(len(cm), dtype=bool)
+            if near.any():
+                d[near] = self.scene.tree.query(cm[near], k=1, distance_upper_bound=bound)[0]
+        return d.reshape(len(c), -1) - r
+
+    def _self_gap(self, c: np.ndarray) -> np.ndarray:
+        """(K, P) distance between paired spheres minus the sum of their radii."""
+        return np.linalg.norm(c[:, self._pi] - c[:, self._pj], axis=-1) - self._rsum
+
+    def valid_batch(self, qs) -> np.ndarray:
+        """(K,) bool: configurations ``qs`` (K, dof) within joint limits and collision-free."""
+        qs = np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof)
+        lim = np.all((qs >= self.model.lower - 1e-9) & (qs <= self.model.upper + 1e-9), axis=1)
+        c = self.sphere_centers(qs)
+        ok = lim & np.all(self._self_gap(c) > 0.0, axis=1)
+        return ok & np.all(self._scene_gap(c, self._reach) > 0.0, axis=1)
+
+    def is_valid(self, q) -> bool:
+        """True when ``q`` (dof,) rad is within limits and collision-free."""
+        return bool(self.valid_batch(q)[0])
+
+    def why_invalid(self, q) -> str:
+        """Human-readable reason why ``q`` (dof,) rad is invalid ("" when it is valid)."""
+        q = np.asarray(q, dtype=np.float64).reshape(self.model.dof)
+        bad = np.nonzero((q < self.model.lower - 1e-9) | (q > self.model.upper + 1e-9))[0]
+        if len(bad):
+            return "outside joint limits: " + ", ".join(self.model.joint_names[i] for i in bad)
+        c = self.sphere_centers(q)
+        reasons = []
+        gap = self._self_gap(c)[0]
+        if len(gap) and gap.min() <= 0:
+            a, b = self.spheres.pairs[int(np.argmin(gap))]
+            names = self.spheres.link_names
+            reasons.append(f"self-collision {names[self.spheres.link[a]]} / {names[self.spheres.link[b]]}"
+                           f" ({-gap.min():.3f} m)")
+        gap = self._scene_gap(c)[0]
+        if len(gap) and gap.min() <= 0:
+            link = self.spheres.link_names[self.spheres.link[self._mov[int(np.argmin(gap))]]]
+            reasons.append(f"scene collision at {link} ({-gap.min():.3f} m deep incl. margin)")
+        return "; ".join(reasons)
+
+    def clearance(self, q) -> float:
+        """Smallest gap (m, negative = penetration) to the scene (incl. margin) or between paired links."""
+        c = self.sphere_centers(q)
+        return float(min(self._scene_gap(c).min(initial=np.inf), self._self_gap(c).min(initial=np.inf)))
+
+    def allow_contacts(self, q_list, inflate: float = 0.01) -> int:
+        """Drop scene points touched by the robot at configurations ``q_list`` (N, dof) rad.
+
+        A point is dropped when it lies within a moving sphere's radius + margin + inflate (m).
+        Returns how many points were removed; the checker's scene is replaced in place."""
+        if self.scene is None or self.scene.tree is None:
+            return 0
+        c = self.sphere_centers(q_list)[:, self._mov].reshape(-1, 3)
+        r = np.tile(self.spheres.radius[self._mov], len(c) // len(self._mov)) + self.margin + inflate
+        hits = self.scene.tree.query_ball_point(c, r)
+        idx = np.unique(np.concatenate([np.asarray(h, dtype=int) for h in hits]))
+        if len(idx):
+            mask = np.zeros(len(self.scene.points), dtype=bool)
+            mask[idx] = True
+            self._set_scene(self.scene.without(mask))
+        return int(len(idx))
+
+    def base_in_collision(self, floor_tol: float = 0.02) -> bool:
+        """True when scene points lie inside the arm base (spheres fixed to the dock) or in the
+        column under it down to the floor (world z = 0), ignoring points below ``floor_tol`` m."""
+        if self.scene is None or self.scene.tree is None:
+            return False
+        fixed = ~self.spheres.moving
+        c = frames.transform_points(self.world_T_origin, self.spheres.center[fixed])
+        r = self.spheres.radius[fixed] + self.margin
+        for hit in self.scene.tree.query_ball_point(c, r):
+            if len(hit) and np.any(self.scene.points[hit, 2] > floor_tol):
+                return True
+        base = self.model.arm_base(self.dock)[:3, 3]
+        radius = float(np.max(np.linalg.norm((c - base)[:, :2], axis=1) + r)) if len(r) else 0.1
+        p = self.scene.points
+        col = (np.linalg.norm(p[:, :2] - base[:2], axis=1) < radius) & (p[:, 2] > floor_tol) & (p[:, 2] < base[2])
+        return bool(col.any())

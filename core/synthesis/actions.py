@@ -1,0 +1,149 @@
+"""Action generation for a new dock (the paper's TAMP-based transformation).
+
+* skill segments keep their world-frame target poses; each must have an IK
+  solution from the new dock (warm-started along the segment);
+* motion segments are replanned in joint space (OMPL) from the previous
+  skill's last configuration - or, for a leading motion, the source start
+  configuration carried rigidly with the base - to the next skill's first
+  configuration, then sampled so the end effector moves at uniform speed;
+* gripper commands are copied by the caller (they are invariant).
+
+Frames: all poses ``(4, 4)`` world (see ``frames``); joints in radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import frames
+from ..docks.feasibility import COLLISION, PLANNING, REACHABILITY, Infeasible
+from ..parsing.parse import ParsedEpisode
+from ..parsing.segments import MOTION, SKILL
+from ..planning import PlannerConfig, PlanningError, plan_segment, scaled_frame_count
+from ..robot import CollisionChecker, RobotModel
+
+
+@dataclass(frozen=True)
+class ActionConfig:
+    """scale_frames: scale each motion segment's frame count with its path length
+    instead of keeping the source's; max_step_factor: largest end-effector
+    step allowed, as a multiple of the source's largest step."""
+
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    scale_frames: bool = False
+    max_step_factor: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.max_step_factor <= 0:
+            raise ValueError(f"max_step_factor must be positive, got {self.max_step_factor}")
+
+
+@dataclass
+class GeneratedActions:
+    """poses ``(T', 4, 4)`` world targets; joints ``(T', dof)`` rad; source_frame
+    ``(T',) int`` the source frame each output frame stands for (skills map
+    one to one; a motion frame maps into its source motion segment);
+    segments: ``{kind, source [s0, s1), output [o0, o1)}`` dicts."""
+
+    poses: np.ndarray
+    joints: np.ndarray
+    source_frame: np.ndarray
+    segments: list[dict]
+
+
+def _ik_start(robot: RobotModel, parsed: ParsedEpisode, source_dock, dock, joint_pos) -> np.ndarray:
+    """Configuration for the carried start pose (same joints as the source, rigidly carried)."""
+    if joint_pos is not None:
+        return np.asarray(joint_pos[0], dtype=np.float64)
+    res = robot.ik(parsed.action_poses[0], source_dock, robot.neutral)
+    if not res.ok:
+        D = frames.dock_displacement(source_dock, dock)
+        res = robot.ik(D @ parsed.action_poses[0], dock, robot.neutral)
+    if not res.ok:
+        raise Infeasible(REACHABILITY, f"start pose has no IK solution (off by {res.pos_err * 1000:.1f} mm)")
+    return res.q
+
+
+def _skill_joints(robot: RobotModel, poses: np.ndarray, dock, q_prev: np.ndarray, seg) -> np.ndarray:
+    first = robot.ik(poses[0], dock, q_prev)
+    if not first.ok:
+        raise Infeasible(REACHABILITY, f"skill {seg.start}-{seg.stop}: frame {seg.start} has no IK solution "
+                                       f"from this dock (off by {first.pos_err * 1000:.0f} mm)")
+    q, ok = robot.ik_trajectory(poses, dock, first.q)
+    if not ok.all():
+        bad = seg.start + int(np.nonzero(~ok)[0][0])
+        raise Infeasible(REACHABILITY, f"skill {seg.start}-{seg.stop}: frame {bad} has no IK solution from this dock")
+    return q
+
+
+def generate_actions(parsed: ParsedEpisode, robot: RobotModel, checker: CollisionChecker,
+                     source_dock: np.ndarray, dock: np.ndarray, cfg: ActionConfig,
+                     joint_pos: np.ndarray | None = None) -> GeneratedActions:
+    """Replan one parsed episode for ``dock``; raises ``Infeasible`` with its reason."""
+    if checker.base_in_collision():
+        raise Infeasible(COLLISION, "the base at this dock overlaps scene points (dock inside an obstacle)")
+    segs = parsed.segments
+    q_start = _ik_start(robot, parsed, source_dock, dock, joint_pos)
+    skill_q = {}
+    q_prev = q_start
+    for seg in segs:
+        if seg.kind == SKILL:
+            skill_q[seg.start] = _skill_joints(robot, parsed.action_poses[seg.start:seg.stop], dock, q_prev, seg)
+            q_prev = skill_q[seg.start][-1]
+    endpoints = [q_start] + [q[0] for q in skill_q.values()] + [q[-1] for q in skill_q.values()]
+    checker.allow_contacts(endpoints)
+    if not checker.is_valid(q_start):
+        raise Infeasible(COLLISION, "the carried start configuration collides with the scene at this dock")
+    poses, joints, src_frames, out_segs = [], [], [], []
+    cursor, q_prev = 0, q_start
+    for i, seg in enumerate(segs):
+        if seg.kind == SKILL:
+            q = skill_q[seg.start]
+            poses.append(parsed.action_poses[seg.start:seg.stop])
+            src_frames.append(np.arange(seg.start, seg.stop))
+        else:
+            nxt = segs[i + 1] if i + 1 < len(segs) else None
+            if nxt is None:  # the parser never ends on motion; a manual split might
+                raise Infeasible(PLANNING, f"motion {seg.start}-{seg.stop} has no following skill to plan towards")
+            q_goal = skill_q[nxt.start][0]
+            q = _plan(robot, checker, parsed, seg, q_prev, q_goal, dock, include_start=(i == 0), cfg=cfg)
+            poses.append(robot.fk(q, dock))
+            src_frames.append(np.round(np.linspace(seg.start, seg.stop - 1, len(q))).astype(np.int64))
+        joints.append(q)
+        out_segs.append({"kind": seg.kind, "source": [seg.start, seg.stop], "output": [cursor, cursor + len(q)]})
+        cursor += len(q)
+        q_prev = q[-1]
+    return GeneratedActions(np.concatenate(poses), np.concatenate(joints), np.concatenate(src_frames), out_segs)
+
+
+def _plan(robot, checker, parsed, seg, q_a, q_b, dock, *, include_start: bool, cfg: ActionConfig) -> np.ndarray:
+    n = seg.length
+    try:
+        if cfg.scale_frames:
+            from ..planning import plan_joint_path
+
+            path = plan_joint_path(checker, q_a, q_b, cfg.planner)
+            src = parsed.action_poses[max(seg.start - 1, 0):seg.stop + 1]
+            n = scaled_frame_count(path, robot, dock, n, float(frames.pose_step_lengths(src).sum()))
+        return plan_segment(checker, q_a, q_b, n, include_start=include_start, cfg=cfg.planner)
+    except PlanningError as e:
+        reason = COLLISION if e.reason == COLLISION else PLANNING
+        raise Infeasible(reason, f"motion {seg.start}-{seg.stop}: {e.detail}") from None
+
+
+def check_steps(new_positions: np.ndarray, source_positions: np.ndarray, factor: float) -> None:
+    """Refuse trajectories whose end effector jumps.
+
+    new_positions ``(T', 3)`` and source_positions ``(T, 3)`` world metres (state).
+    """
+    src = np.linalg.norm(np.diff(source_positions, axis=0), axis=1).max(initial=0.0)
+    new = np.linalg.norm(np.diff(new_positions, axis=0), axis=1)
+    if len(new) and new.max() > factor * src + 1e-6:
+        t = int(np.argmax(new))
+        raise Infeasible(PLANNING, f"end effector would jump {new.max() * 1000:.0f} mm at output frame {t + 1} "
+                                   f"(limit {factor:g} x the source's largest step, {src * 1000:.0f} mm)")
+
+
+__all__ = ["ActionConfig", "GeneratedActions", "generate_actions", "check_steps", "MOTION", "SKILL"]

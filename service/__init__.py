@@ -1,0 +1,1 @@
+"""HTTP front end (arrives with issue 3)."""

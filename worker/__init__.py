@@ -1,0 +1,1 @@
+"""Celery worker (arrives with issue 3)."""
