@@ -131,7 +131,7 @@ def augment_config(args):
 
 
 def cmd_inspect(args) -> int:
-    from .inspect import inspect_dataset, format_inspection
+    from .inspect import format_inspection, inspect_dataset
 
     info = inspect_dataset(load_source(args))
     print(json.dumps(info, indent=1) if args.json else format_inspection(info))

@@ -170,9 +170,8 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """
     T = np.asarray(T, dtype=np.float64)
     P = np.asarray(points, dtype=np.float64)
-    R = T[..., :3, :3]
-    t = T[..., None, :3, 3]
-    return np.einsum("...ij,...nj->...ni", R, P) + t
+    # matmul with the transposed rotation is several times faster than einsum here
+    return P @ np.swapaxes(T[..., :3, :3], -1, -2) + T[..., None, :3, 3]
 
 
 def pose_step_lengths(T: np.ndarray) -> np.ndarray:

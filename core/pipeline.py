@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import frames
 from .dataset import DatasetError, DatasetWriter, SourceDataset
 from .docks.feasibility import BUDGET, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
 from .docks.proposals import SampleSpec, sample_docks
@@ -42,8 +43,11 @@ class AugmentConfig:
     parse: ParseConfig = field(default_factory=ParseConfig)
     actions: ActionConfig = field(default_factory=ActionConfig)
     visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
-    collision_margin: float = 0.0
+    # The fitted spheres cover the link meshes with ~1 cm to spare and real depth
+    # points are noisy: allow that much penetration of the spheres.
+    collision_margin: float = -0.01
     scene_voxel: float = 0.01
+    robot_clearance: float = 0.02
     episodes: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -55,8 +59,8 @@ class AugmentConfig:
             for d in self.docks:
                 if len(d) != 3 or not np.isfinite(np.asarray(d, dtype=np.float64)).all():
                     raise ValueError(f"dock {list(d)}: expected three finite numbers x, y, yaw")
-        if self.collision_margin < 0 or self.scene_voxel < 0:
-            raise ValueError("collision_margin and scene_voxel must be >= 0")
+        if self.collision_margin < -0.05 or self.scene_voxel < 0:
+            raise ValueError("collision_margin must be >= -0.05 m and scene_voxel >= 0")
 
 
 def robot_config_from_attrs(attrs) -> RobotConfig:
@@ -123,14 +127,31 @@ class EpisodeAugmenter:
             self.episode = source.episode(index)
         with timer("parse"):
             self.parsed: ParsedEpisode = parse_episode(self.episode, source.attrs, cfg.parse)
-            masks, objs = self.parsed.masks, self.parsed.objects
-            held0 = masks.moving[0] | (objs.labels0 == 1)
-            self.scene = SceneObstacles.from_points(self.episode.point_cloud[0, ~held0, :3], voxel=cfg.scene_voxel)
+            self.source_dock = np.asarray(self.episode.base_pose, dtype=np.float64)
+            self.scene = self._scene_obstacles()
         self.index = index
-        self.source_dock = np.asarray(self.episode.base_pose, dtype=np.float64)
         self.target_xy = self.parsed.anchors[0, :2]
         self.source_state_pos = self.parsed.ee_poses[:, :3, 3]
         self.setup_s = timer.lap()
+
+    def _scene_obstacles(self) -> SceneObstacles:
+        """Frame-0 points without the robot and what it holds. Points inside the source
+        robot's own collision spheres at frame 0 are robot too, even when the
+        segmentation put them in another cluster (an arm link seen apart from the hand)."""
+        masks, objs = self.parsed.masks, self.parsed.objects
+        xyz = self.episode.point_cloud[0, :, :3].astype(np.float64)
+        keep = ~(masks.moving[0] | (objs.labels0 == 1))
+        if self.episode.joint_pos is not None:
+            q0 = np.asarray(self.episode.joint_pos[0], dtype=np.float64)
+        else:
+            res = self.robot.ik(self.parsed.action_poses[0], self.source_dock, self.robot.neutral)
+            q0 = res.q if res.ok else None
+        if q0 is not None:
+            own = CollisionChecker(self.robot, self.source_dock)
+            centres = own.sphere_centers(q0)[0]
+            d = np.linalg.norm(xyz[:, None, :] - centres[None], axis=2) - own.spheres.radius[None]
+            keep &= d.min(axis=1) > self.cfg.robot_clearance
+        return SceneObstacles.from_points(xyz[keep], voxel=self.cfg.scene_voxel)
 
     def try_dock(self, dock: np.ndarray) -> Accepted:
         """Generate the episode at ``dock`` ``(3,)``; raises ``Infeasible``."""
@@ -139,11 +160,13 @@ class EpisodeAugmenter:
             checker = CollisionChecker(self.robot, dock, self.scene, margin=self.cfg.collision_margin)
             gen = generate_actions(self.parsed, self.robot, checker, self.source_dock, dock, self.cfg.actions,
                                    joint_pos=self.episode.joint_pos)
+            # the state the edit will produce, dT @ o_t, checked before paying for synthesis
+            src = gen.source_frame
+            new_ee = gen.poses @ frames.invert(self.parsed.action_poses[src]) @ self.parsed.ee_poses[src]
+            check_steps(new_ee[:, :3, 3], self.source_state_pos, self.cfg.actions.max_step_factor)
         with self.timer("synthesize"):
             syn = synthesize(self.episode, self.parsed, gen, self.attrs, robot=self.robot,
                              source_dock=self.source_dock, dock=dock)
-            new_pos = self.attrs.state.poses(syn.state, self.attrs.rotation)[:, :3, 3]
-            check_steps(new_pos, self.source_state_pos, self.cfg.actions.max_step_factor)
         checks = {}
         with self.timer("visibility"):
             checks[VISIBILITY] = self._visibility(syn, gen)

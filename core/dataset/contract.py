@@ -28,15 +28,38 @@ that starts with the offending key.
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
 from dockanywhere.core.frames import ROTATION_DIMS, matrix_to_rotation, pose_matrix, rotation_to_matrix
+
+from .errors import DatasetError, check_rotation, column_range, floats, key_prefix, only_keys
+from .specs import BUILTIN_ROBOTS, CameraSpec, ObjectSpec, RobotSpec
+
+__all__ = [
+    "ACTION_MODES",
+    "ATTR_NAME",
+    "BUILTIN_ROBOTS",
+    "CONTRACT_VERSION",
+    "KEY_ACTION",
+    "KEY_BASE_POSE",
+    "KEY_ENV_SEED",
+    "KEY_EPISODE_ENDS",
+    "KEY_JOINT_POS",
+    "KEY_POINT_CLOUD",
+    "KEY_POINT_LABEL",
+    "KEY_SOURCE_EPISODE",
+    "KEY_STATE",
+    "ActionLayout",
+    "CameraSpec",
+    "ColumnLayout",
+    "DatasetAttrs",
+    "DatasetError",
+    "ObjectSpec",
+    "RobotSpec",
+    "key_prefix",
+]
 
 KEY_POINT_CLOUD = "data/point_cloud"
 KEY_STATE = "data/state"
@@ -51,77 +74,6 @@ ATTR_NAME = "dockanywhere"
 CONTRACT_VERSION = 1
 
 ACTION_MODES = ("absolute", "delta")
-BUILTIN_ROBOTS = ("panda",)
-
-
-class DatasetError(ValueError):
-    """A dataset, attribute or description the user gave breaks the contract (one-line message)."""
-
-
-@contextmanager
-def key_prefix(prefix: str) -> Iterator[None]:
-    """Re-raise any DatasetError inside the block with ``prefix`` (e.g. ``"objects[0]."``) prepended."""
-    try:
-        yield
-    except DatasetError as e:
-        raise DatasetError(f"{prefix}{e}") from None
-
-
-def _fmt(x: Any) -> str:
-    return np.array2string(np.asarray(x), separator=", ") if not isinstance(x, str) else repr(x)
-
-
-def _check_rotation(code: Any, key: str = "rotation") -> str:
-    if not isinstance(code, str) or code not in ROTATION_DIMS:
-        raise DatasetError(f"{key}: unknown code {code!r} (known: {', '.join(ROTATION_DIMS)})")
-    return code
-
-
-def _range(value: Any, key: str) -> tuple[int, int]:
-    try:
-        a, b = value
-        if isinstance(a, bool) or isinstance(b, bool) or int(a) != a or int(b) != b:
-            raise TypeError
-        a, b = int(a), int(b)
-    except (TypeError, ValueError):
-        raise DatasetError(f"{key}: column range must be two integers [start, stop), got {value!r}") from None
-    if not 0 <= a < b:
-        raise DatasetError(f"{key}: column range [{a}, {b}) is empty or negative")
-    return a, b
-
-
-def _floats(value: Any, n: int, key: str) -> tuple[float, ...]:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DatasetError(f"{key}: need {n} numbers, got {value!r}") from None
-    if arr.shape != (n,):
-        raise DatasetError(f"{key}: need {n} numbers, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise DatasetError(f"{key}: not finite: {_fmt(arr)}")
-    return tuple(float(v) for v in arr)
-
-
-def _matrix(value: Any, shape: tuple[int, int], key: str) -> tuple[tuple[float, ...], ...]:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DatasetError(f"{key}: need a {shape[0]}x{shape[1]} matrix of numbers") from None
-    if arr.shape != shape:
-        raise DatasetError(f"{key}: need shape {shape}, got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise DatasetError(f"{key}: not finite")
-    return tuple(tuple(float(v) for v in row) for row in arr)
-
-
-def _only_keys(d: Any, known: tuple[str, ...], key: str) -> Mapping[str, Any]:
-    if not isinstance(d, Mapping):
-        raise DatasetError(f"{key}: must be a mapping, got {type(d).__name__}")
-    for k in d:
-        if k not in known:
-            name = f"{key}.{k}" if key else str(k)
-            raise DatasetError(f"{name}: unknown key (known: {', '.join(known)})")
-    return d
 
 
 @dataclass(frozen=True)
@@ -140,7 +92,7 @@ class ColumnLayout:
     def __post_init__(self) -> None:
         ranges = {}
         for name in ("pos", "rot", "gripper"):
-            ranges[name] = _range(getattr(self, name), name)
+            ranges[name] = column_range(getattr(self, name), name)
             object.__setattr__(self, name, ranges[name])
         if ranges["pos"][1] - ranges["pos"][0] != 3:
             raise DatasetError(f"pos: needs 3 columns, got {list(ranges['pos'])}")
@@ -158,7 +110,7 @@ class ColumnLayout:
 
     def validate_width(self, D: int, rotation: str, key: str) -> None:
         """Raise DatasetError (naming ``key``) unless rows of width ``D`` fit this layout and code."""
-        _check_rotation(rotation)
+        check_rotation(rotation)
         k = ROTATION_DIMS[rotation]
         if self.rot[1] - self.rot[0] != k:
             raise DatasetError(
@@ -182,8 +134,11 @@ class ColumnLayout:
         P = np.asarray(poses, dtype=np.float64)
         if P.shape != out.shape[:-1] + (4, 4):
             raise DatasetError(f"poses: shape {P.shape} does not match rows {out.shape} (need (..., 4, 4))")
-        ref = out[..., self.rot[0] : self.rot[1]]
-        out[..., self.rot[0] : self.rot[1]] = matrix_to_rotation(P[..., :3, :3], rotation, reference=ref)
+        ref = out[..., self.rot[0] : self.rot[1]].copy()
+        enc = matrix_to_rotation(P[..., :3, :3], rotation, reference=ref)
+        # rows whose rotation did not change (to 1e-12) keep their recorded numbers exactly
+        same = np.abs(rotation_to_matrix(ref, rotation) - P[..., :3, :3]).max(axis=(-2, -1)) <= 1e-12
+        out[..., self.rot[0] : self.rot[1]] = np.where(same[..., None], ref, enc)
         out[..., self.pos[0] : self.pos[1]] = P[..., :3, 3]
         return out
 
@@ -205,7 +160,7 @@ class ColumnLayout:
 
     @classmethod
     def from_dict(cls, d: Any) -> ColumnLayout:
-        d = _only_keys(d, ("pos", "rot", "gripper"), "")
+        d = only_keys(d, ("pos", "rot", "gripper"), "")
         for k in ("pos", "rot", "gripper"):
             if k not in d:
                 raise DatasetError(f"{k}: missing (need pos, rot, gripper column ranges)")
@@ -228,185 +183,11 @@ class ActionLayout(ColumnLayout):
 
     @classmethod
     def from_dict(cls, d: Any) -> ActionLayout:
-        d = _only_keys(d, ("pos", "rot", "gripper", "mode"), "")
+        d = only_keys(d, ("pos", "rot", "gripper", "mode"), "")
         if "mode" not in d:
             raise DatasetError("mode: missing (absolute or delta)")
         base = ColumnLayout.from_dict({k: v for k, v in d.items() if k != "mode"})
         return cls(pos=base.pos, rot=base.rot, gripper=base.gripper, mode=d["mode"])
-
-
-@dataclass(frozen=True)
-class ObjectSpec:
-    """A task object: either a point-label ``label`` (>= 2) or an axis-aligned world ``box``.
-
-    box: ``((x0, y0, z0), (x1, y1, z1))`` metres, world frame, x0 < x1, y0 < y1, z0 < z1.
-    """
-
-    name: str
-    label: int | None = None
-    box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise DatasetError(f"name: must be a non-empty string, got {self.name!r}")
-        if (self.label is None) == (self.box is None):
-            raise DatasetError(f"label: object {self.name!r} needs exactly one of label or box")
-        if self.label is not None:
-            lab = self.label
-            if isinstance(lab, bool) or not isinstance(lab, int | np.integer) or not 2 <= int(lab) <= 255:
-                raise DatasetError(f"label: must be an integer 2..255 (0 scene, 1 robot), got {lab!r}")
-            object.__setattr__(self, "label", int(lab))
-        else:
-            try:
-                b = np.asarray(self.box, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise DatasetError(f"box: need [[x0, y0, z0], [x1, y1, z1]], got {self.box!r}") from None
-            if b.shape != (2, 3) or not np.isfinite(b).all():
-                raise DatasetError(f"box: need finite [[x0, y0, z0], [x1, y1, z1]], got {self.box!r}")
-            if np.any(b[1] <= b[0]):
-                raise DatasetError(f"box: empty box {b.tolist()} (need x0 < x1, y0 < y1, z0 < z1)")
-            object.__setattr__(self, "box", (tuple(b[0].tolist()), tuple(b[1].tolist())))
-
-    def to_dict(self) -> dict[str, Any]:
-        if self.label is not None:
-            return {"name": self.name, "label": self.label}
-        return {"name": self.name, "box": [list(self.box[0]), list(self.box[1])]}
-
-    @classmethod
-    def from_dict(cls, d: Any) -> ObjectSpec:
-        d = _only_keys(d, ("name", "label", "box"), "")
-        if "name" not in d:
-            raise DatasetError("name: missing")
-        return cls(name=d["name"], label=d.get("label"), box=d.get("box"))
-
-
-@dataclass(frozen=True)
-class CameraSpec:
-    """Fixed camera calibrated into the world.
-
-    extrinsic: world_from_camera ``(4, 4)`` (stored as nested tuples; :meth:`extrinsic_matrix`
-    gives float64), camera frame OpenCV style (x right, y down, z forward), metres.
-    intrinsic: ``(3, 3)`` pinhole K in pixels. width, height: image size in pixels.
-    """
-
-    extrinsic: Any
-    intrinsic: Any
-    width: int
-    height: int
-
-    def __post_init__(self) -> None:
-        ext = _matrix(self.extrinsic, (4, 4), "extrinsic")
-        E = np.asarray(ext)
-        R = E[:3, :3]
-        if not np.allclose(E[3], [0, 0, 0, 1], atol=1e-9) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or (
-            np.linalg.det(R) < 0
-        ):
-            raise DatasetError("extrinsic: not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
-        object.__setattr__(self, "extrinsic", ext)
-        object.__setattr__(self, "intrinsic", _matrix(self.intrinsic, (3, 3), "intrinsic"))
-        for k in ("width", "height"):
-            v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v <= 0:
-                raise DatasetError(f"{k}: must be a positive integer (pixels), got {v!r}")
-            object.__setattr__(self, k, int(v))
-
-    def extrinsic_matrix(self) -> np.ndarray:
-        """world_from_camera ``(4, 4) float64``."""
-        return np.asarray(self.extrinsic, dtype=np.float64)
-
-    def intrinsic_matrix(self) -> np.ndarray:
-        """K ``(3, 3) float64`` (pixels)."""
-        return np.asarray(self.intrinsic, dtype=np.float64)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "extrinsic": [list(r) for r in self.extrinsic],
-            "intrinsic": [list(r) for r in self.intrinsic],
-            "width": self.width,
-            "height": self.height,
-        }
-
-    @classmethod
-    def from_dict(cls, d: Any) -> CameraSpec:
-        d = _only_keys(d, ("extrinsic", "intrinsic", "width", "height"), "")
-        for k in ("extrinsic", "intrinsic", "width", "height"):
-            if k not in d:
-                raise DatasetError(f"{k}: missing")
-        return cls(**d)
-
-
-_ROBOT_DEFAULT_MOUNT = (0.0,) * 6
-_ROBOT_DEFAULT_EE_ROT = (1.0, 0.0, 0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class RobotSpec:
-    """Robot model.
-
-    name: built-in robot (``"panda"``) or a label when ``urdf`` is given.
-    urdf, ee_frame, base_frame: a URDF file and frame names in it (ee_frame required with urdf).
-    mount: arm base in the robot-base (dock) frame: x, y, z m, then roll, pitch, yaw rad
-    (extrinsic xyz).
-    ee_rotation: quaternion wxyz of the dataset's end-effector frame relative to the URDF
-    ee_frame: ``world_T_dataee = world_T_eeframe @ R(ee_rotation)``.
-    """
-
-    name: str = "panda"
-    urdf: str | None = None
-    ee_frame: str | None = None
-    base_frame: str | None = None
-    mount: tuple[float, ...] = _ROBOT_DEFAULT_MOUNT
-    ee_rotation: tuple[float, ...] = _ROBOT_DEFAULT_EE_ROT
-
-    def __post_init__(self) -> None:
-        for k in ("name", "urdf", "ee_frame", "base_frame"):
-            v = getattr(self, k)
-            if v is not None and (not isinstance(v, str) or not v):
-                raise DatasetError(f"{k}: must be a non-empty string, got {v!r}")
-        if not self.name:
-            raise DatasetError("name: must be a non-empty string")
-        if self.urdf is None and self.name not in BUILTIN_ROBOTS:
-            raise DatasetError(
-                f"name: unknown built-in robot {self.name!r} (known: {', '.join(BUILTIN_ROBOTS)}; "
-                "or give urdf and ee_frame)"
-            )
-        if self.urdf is not None and self.ee_frame is None:
-            raise DatasetError("ee_frame: required when urdf is given")
-        object.__setattr__(self, "mount", _floats(self.mount, 6, "mount"))
-        q = _floats(self.ee_rotation, 4, "ee_rotation")
-        if abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-3:
-            raise DatasetError(f"ee_rotation: quaternion wxyz must have unit norm, got {list(q)}")
-        object.__setattr__(self, "ee_rotation", q)
-
-    @property
-    def is_default(self) -> bool:
-        return self == RobotSpec()
-
-    def ee_rotation_matrix(self) -> np.ndarray:
-        """R(ee_rotation) ``(3, 3) float64``."""
-        return rotation_to_matrix(np.asarray(self.ee_rotation), "quat_wxyz")
-
-    def to_dict(self) -> str | dict[str, Any]:
-        if self.is_default:
-            return "panda"
-        out: dict[str, Any] = {"name": self.name}
-        for k in ("urdf", "ee_frame", "base_frame"):
-            if getattr(self, k) is not None:
-                out[k] = getattr(self, k)
-        if self.mount != _ROBOT_DEFAULT_MOUNT:
-            out["mount"] = list(self.mount)
-        if self.ee_rotation != _ROBOT_DEFAULT_EE_ROT:
-            out["ee_rotation"] = list(self.ee_rotation)
-        return out
-
-    @classmethod
-    def from_dict(cls, d: Any) -> RobotSpec:
-        if isinstance(d, RobotSpec):
-            return d
-        if isinstance(d, str):
-            return cls(name=d)
-        d = _only_keys(d, ("name", "urdf", "ee_frame", "base_frame", "mount", "ee_rotation"), "")
-        return cls(**d)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -431,7 +212,7 @@ class DatasetAttrs:
     def __post_init__(self) -> None:
         if self.version != CONTRACT_VERSION:
             raise DatasetError(f"version: unsupported contract version {self.version!r} (this reader knows 1)")
-        _check_rotation(self.rotation)
+        check_rotation(self.rotation)
         if not isinstance(self.state, ColumnLayout) or isinstance(self.state, ActionLayout):
             object.__setattr__(self, "state", ColumnLayout(self.state.pos, self.state.rot, self.state.gripper))
         if not isinstance(self.action, ActionLayout):
@@ -443,7 +224,7 @@ class DatasetAttrs:
                 raise DatasetError(
                     f"{side}.rot: columns {list(r)} are {r[1] - r[0]} wide, rotation {self.rotation!r} needs {k}"
                 )
-        g = _floats((self.gripper_open, self.gripper_closed), 2, "gripper")
+        g = floats((self.gripper_open, self.gripper_closed), 2, "gripper")
         if g[0] == g[1]:
             raise DatasetError(f"gripper: open and closed values are equal ({g[0]})")
         object.__setattr__(self, "gripper_open", g[0])
@@ -493,21 +274,21 @@ class DatasetAttrs:
     def from_dict(cls, d: Any) -> DatasetAttrs:
         """Parse the attribute layout; errors name the key path (``state.rot: ...``)."""
         known = ("version", "rotation", "state", "action", "gripper", "robot", "objects", "camera")
-        d = _only_keys(d, known, "")
+        d = only_keys(d, known, "")
         for k in ("version", "rotation", "state", "action"):
             if k not in d:
                 raise DatasetError(f"{k}: missing (required)")
-        rotation = _check_rotation(d["rotation"])
+        rotation = check_rotation(d["rotation"])
         with key_prefix("state."):
             state = ColumnLayout.from_dict(d["state"])
         with key_prefix("action."):
             action = ActionLayout.from_dict(d["action"])
-        gripper = _only_keys(d.get("gripper", {}), ("open", "closed"), "gripper")
+        gripper = only_keys(d.get("gripper", {}), ("open", "closed"), "gripper")
         kw: dict[str, Any] = {}
         if "open" in gripper:
-            kw["gripper_open"] = _floats([gripper["open"]], 1, "gripper.open")[0]
+            kw["gripper_open"] = floats([gripper["open"]], 1, "gripper.open")[0]
         if "closed" in gripper:
-            kw["gripper_closed"] = _floats([gripper["closed"]], 1, "gripper.closed")[0]
+            kw["gripper_closed"] = floats([gripper["closed"]], 1, "gripper.closed")[0]
         with key_prefix("robot."):
             robot = RobotSpec.from_dict(d.get("robot", "panda"))
         objs_in = d.get("objects") or []

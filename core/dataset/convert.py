@@ -25,7 +25,6 @@ Columns outside the action's pos/rot ranges (gripper, extras) are copied unchang
 from __future__ import annotations
 
 import numpy as np
-
 from dockanywhere.core.frames import (
     matrix_to_rotation,
     rotation_to_matrix,

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-
 from dockanywhere.core.frames import ROTATION_DIMS
 
 from .contract import (
@@ -69,9 +68,7 @@ class Description:
         if self.frame not in FRAMES:
             raise DatasetError(f"frame: unknown frame {self.frame!r} (known: {', '.join(FRAMES)})")
         if self.delta_from not in DELTA_FROM:
-            raise DatasetError(
-                f"action.delta_from: unknown {self.delta_from!r} (known: {', '.join(DELTA_FROM)})"
-            )
+            raise DatasetError(f"action.delta_from: unknown {self.delta_from!r} (known: {', '.join(DELTA_FROM)})")
         if self.rot_delta not in ROT_DELTA:
             raise DatasetError(f"action.rot_delta: unknown {self.rot_delta!r} (known: {', '.join(ROT_DELTA)})")
 
@@ -163,13 +160,13 @@ def _object(value: Any, i: int) -> ObjectSpec:
             raise DatasetError(f"name: cannot parse {value!r} (need name=label or name=x0,y0,z0,x1,y1,z1)")
         nums = [s for s in rest.split(",") if s.strip()]
         try:
-            if len(nums) == 1:
-                return ObjectSpec(name=name.strip(), label=int(nums[0]))
-            if len(nums) == 6:
-                v = [float(s) for s in nums]
-                return ObjectSpec(name=name.strip(), box=(tuple(v[:3]), tuple(v[3:])))
+            v = [float(s) for s in nums]
         except ValueError:
-            pass
+            v = []
+        if len(v) == 1 and v[0] == int(v[0]):
+            return ObjectSpec(name=name.strip(), label=int(v[0]))
+        if len(v) == 6:
+            return ObjectSpec(name=name.strip(), box=(tuple(v[:3]), tuple(v[3:])))
         raise DatasetError(f"name: cannot parse {value!r} (need name=label or name=x0,y0,z0,x1,y1,z1)")
 
 

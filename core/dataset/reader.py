@@ -119,9 +119,7 @@ def _read_rows(key: str, arr: zarr.Array, start: int, stop: int) -> np.ndarray:
         try:
             arr[_chunk_slices(arr, idx)]
         except Exception:
-            raise DatasetError(
-                f"{key}: cannot read chunk {_chunk_key(arr, idx)} (truncated or corrupt)"
-            ) from None
+            raise DatasetError(f"{key}: cannot read chunk {_chunk_key(arr, idx)} (truncated or corrupt)") from None
     raise DatasetError(f"{key}: cannot read frames {start}..{stop} (corrupt)")
 
 
@@ -157,8 +155,9 @@ class SourceDataset:
     description: the Description used (None when the dataset carries the attribute).
     """
 
-    def __init__(self, path: Path, group: zarr.Group, arrays: dict[str, zarr.Array], desc: Description,
-                 described: bool):
+    def __init__(
+        self, path: Path, group: zarr.Group, arrays: dict[str, zarr.Array], desc: Description, described: bool
+    ):
         self.path = path
         self._group = group
         self._arrays = arrays

@@ -197,9 +197,7 @@ class DatasetWriter:
             raise DatasetError(f"{missing}: given for some episodes but not others")
         for key, a in rows.items():
             if a.shape[1:] != self._shape[key]:
-                raise DatasetError(
-                    f"{key}: row shape {a.shape[1:]} differs from earlier episodes {self._shape[key]}"
-                )
+                raise DatasetError(f"{key}: row shape {a.shape[1:]} differs from earlier episodes {self._shape[key]}")
         for key, a in rows.items():
             self._pending[key].append(a)
         self._buffered += T

@@ -1,6 +1,6 @@
 """Joint-space motion planning (OMPL) and end-effector-uniform retiming."""
 
-from dockanywhere.core.planning.planner import (
+from .planner import (
     PLANNERS,
     PlannerConfig,
     PlanningError,

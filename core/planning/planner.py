@@ -4,8 +4,9 @@ Paths are ``(K, dof) float64`` joint waypoints in radians (``RobotModel.joint_na
 consecutive waypoints of a returned path differ by at most ``PlannerConfig.resolution`` rad in
 every joint, and every waypoint was checked with ``CollisionChecker.valid_batch``.
 
-OMPL is seeded with ``ompl.util.RNG.setSeed(cfg.seed + 1)`` (0 means "random" to OMPL) right before each planner is built,
-which makes the result a function of the inputs and the seed (unless the time limit is hit).
+OMPL is seeded with ``ompl.util.RNG.setSeed(cfg.seed + 1)`` (OMPL reads 0 as "random") right
+before each planner is built, which makes the result a function of the inputs and the seed
+(unless the time limit is hit).
 The RNG seed and log level are process-global in OMPL: do not plan from several threads.
 """
 
@@ -16,9 +17,9 @@ import math
 
 import numpy as np
 
-from dockanywhere.core import frames
-from dockanywhere.core.robot.collision import CollisionChecker
-from dockanywhere.core.robot.model import RobotModel
+from .. import frames
+from ..robot.collision import CollisionChecker
+from ..robot.model import RobotModel
 
 #: Planners of ``ompl.geometric`` that :class:`PlannerConfig` accepts (when the module has them).
 PLANNERS = ("RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar")
@@ -37,7 +38,8 @@ class PlanningError(RuntimeError):
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """planner: name in :data:`PLANNERS`; time_limit_s: OMPL solve time (s; optimizing planners
-    use all of it); simplify: shortcut + smooth the OMPL path; resolution: largest joint step
+    use all of it); simplify: shorten the OMPL path with ``PathSimplifier.ropeShortcutPath``
+    (``simplifyMax``'s B-spline smoothing costs ~5x more checks); resolution: largest joint step
     (rad) between checked states; seed: OMPL RNG seed."""
 
     planner: str = "RRTConnect"
@@ -150,7 +152,7 @@ def _ompl_solve(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig) 
         raise PlanningError("planning", f"{cfg.planner} found no path within {cfg.time_limit_s} s")
     path = ss.getSolutionPath()
     if cfg.simplify:
-        og.PathSimplifier(si).simplifyMax(path)
+        og.PathSimplifier(si).ropeShortcutPath(path)
     return np.array([[path.getState(k)[i] for i in range(dof)] for k in range(path.getStateCount())])
 
 

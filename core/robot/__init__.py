@@ -1,13 +1,13 @@
 """Robot model (pinocchio kinematics, IK) and cheap collision geometry for planning."""
 
-from dockanywhere.core.robot.collision import (
+from .collision import (
     CollisionChecker,
     SceneObstacles,
     SphereModel,
     fit_spheres,
     sphere_model,
 )
-from dockanywhere.core.robot.model import PANDA_HOME, IKResult, RobotConfig, RobotModel
+from .model import PANDA_HOME, IKResult, RobotConfig, RobotModel
 
 __all__ = [
     "PANDA_HOME",

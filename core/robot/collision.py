@@ -26,8 +26,8 @@ import pinocchio as pin
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from dockanywhere.core import frames
-from dockanywhere.core.robot.model import RobotModel
+from .. import frames
+from .model import RobotModel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,16 +170,11 @@ def sphere_model(model: RobotModel) -> SphereModel:
 def _joint_poses(model: RobotModel, qs: np.ndarray) -> np.ndarray:
     """(K, njoints, 4, 4) ``origin_T_joint`` for configurations ``qs`` (K, dof) (index 0 = identity)."""
     m, d = model.pin_model, model.data
-    nj = m.njoints
-    out = np.empty((len(qs), nj, 4, 4))
-    out[:, 0] = np.eye(4)
-    fk = pin.forwardKinematics
-    for k, q in enumerate(qs):
+    fk, mats = pin.forwardKinematics, []
+    for q in qs:
         fk(m, d, q)
-        oMi = d.oMi
-        for j in range(1, nj):
-            out[k, j] = oMi[j].homogeneous
-    return out
+        mats.extend([M.homogeneous for M in d.oMi.tolist()])
+    return np.array(mats).reshape(len(qs), m.njoints, 4, 4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -311,8 +306,12 @@ class CollisionChecker:
             reasons.append(f"scene collision at {link} ({-gap.min():.3f} m deep incl. margin)")
         return "; ".join(reasons)
 
+    def scene_clearance(self, q) -> float:
+        """Smallest gap (m, negative = penetration) between moving spheres (+ margin) and the scene."""
+        return float(self._scene_gap(self.sphere_centers(q)).min(initial=np.inf))
+
     def clearance(self, q) -> float:
-        """Smallest gap (m, negative = penetration) to the scene (incl. margin) or between paired links."""
+        """Smallest gap (m, negative = penetration): scene (incl. margin) or between paired links."""
         c = self.sphere_centers(q)
         return float(min(self._scene_gap(c).min(initial=np.inf), self._self_gap(c).min(initial=np.inf)))
 

@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from dockanywhere.core import frames
+from .. import frames
 
 #: Panda "ready" pose (the SRDF's default group state), rad.
 PANDA_HOME = (0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398)

@@ -9,8 +9,6 @@ import pytest
 import yaml
 import zarr
 from dataset_paths import source, spec
-from scipy.spatial.transform import Rotation
-
 from dockanywhere.core.dataset import (
     ActionLayout,
     ColumnLayout,
@@ -21,6 +19,7 @@ from dockanywhere.core.dataset import (
     open_dataset,
 )
 from dockanywhere.core.frames import se2_matrix, transform_points
+from scipy.spatial.transform import Rotation
 
 RNG = np.random.default_rng(7)
 
@@ -28,9 +27,7 @@ RNG = np.random.default_rng(7)
 def _attrs(rotation: str = "euler_xyz") -> DatasetAttrs:
     k = 4 if rotation.startswith("quat") else 3
     cols = {"pos": (0, 3), "rot": (3, 3 + k), "gripper": (3 + k, 4 + k)}
-    return DatasetAttrs(
-        rotation=rotation, state=ColumnLayout(**cols), action=ActionLayout(**cols, mode="delta")
-    )
+    return DatasetAttrs(rotation=rotation, state=ColumnLayout(**cols), action=ActionLayout(**cols, mode="delta"))
 
 
 def _synthetic(T: int = 5) -> tuple[np.ndarray, np.ndarray]:

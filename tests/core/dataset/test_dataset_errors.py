@@ -10,7 +10,6 @@ import pytest
 import yaml
 import zarr
 from dataset_paths import source, spec
-
 from dockanywhere.core.dataset import ATTR_NAME, DatasetError, copy_dataset, load_description, open_dataset
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-
+from dataset_paths import NAMES, source, spec
 from dockanywhere.core.dataset import (
     ATTR_NAME,
     DatasetAttrs,
@@ -18,8 +18,6 @@ from dockanywhere.core.dataset import (
     load_description,
     open_dataset,
 )
-
-from dataset_paths import NAMES, source, spec
 
 CHECKER = Path("/work/shared/tools/check_dataset.py")
 

@@ -1,0 +1,6 @@
+#!/usr/bin/env bash
+# The project's test command: lint, then the whole test suite.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+.venv/bin/ruff check .
+.venv/bin/python -m pytest -q "$@"
