@@ -197,8 +197,16 @@ def ee_path_length(path, model: RobotModel, dock) -> float:
     return float(_ee_arclength(densify(path, 0.01), model, dock, 0.0)[-1])
 
 
-def scaled_frame_count(path, model: RobotModel, dock, source_frames: int, source_length_m: float,
-                       *, min_frames: int = 1, max_frames: int | None = None) -> int:
+def scaled_frame_count(
+    path,
+    model: RobotModel,
+    dock,
+    source_frames: int,
+    source_length_m: float,
+    *,
+    min_frames: int = 1,
+    max_frames: int | None = None,
+) -> int:
     """Frame count of a motion segment scaled with its EE translation length.
 
     round(source_frames * length(path) / source_length_m), clipped to [min_frames, max_frames]
@@ -211,8 +219,9 @@ def scaled_frame_count(path, model: RobotModel, dock, source_frames: int, source
     return int(min(max(n, min_frames), hi))
 
 
-def plan_segment(checker: CollisionChecker, q_start, q_goal, n_frames: int, *, include_start: bool,
-                 cfg: PlannerConfig | None = None) -> np.ndarray:
+def plan_segment(
+    checker: CollisionChecker, q_start, q_goal, n_frames: int, *, include_start: bool, cfg: PlannerConfig | None = None
+) -> np.ndarray:
     """Plan from q_start to q_goal ((dof,) rad) and retime: (n_frames, dof) float64 rad."""
     path = plan_joint_path(checker, q_start, q_goal, cfg)
     return retime_uniform(path, checker.model, checker.dock, n_frames, include_start=include_start)

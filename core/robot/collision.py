@@ -191,9 +191,11 @@ class SceneObstacles:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         p = p[np.isfinite(p).all(axis=1)]
         if voxel > 0 and len(p):
-            _, inv, cnt = np.unique(np.floor(p / voxel).astype(np.int64), axis=0,
-                                    return_inverse=True, return_counts=True)
-            inv = inv.reshape(-1)
+            cell = np.floor(p / voxel).astype(np.int64)
+            cell -= cell.min(axis=0)
+            span = cell.max(axis=0) + 1
+            key = (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2]  # one int per voxel
+            _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
             p = np.stack([np.bincount(inv, p[:, i]) for i in range(3)], 1) / cnt[:, None]
         return cls(p, cKDTree(p) if len(p) else None, float(voxel))
 
@@ -215,7 +217,7 @@ class _Broadphase:
         self.dims = idx.max(axis=0) + w + 2
         grid = np.zeros(self.dims, dtype=bool)
         grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        self.grid = ndimage.binary_dilation(grid, structure=np.ones((2 * w + 1,) * 3, dtype=bool))
+        self.grid = ndimage.maximum_filter(grid, size=2 * w + 1, mode="constant")  # separable cube dilation
 
     def candidates(self, centers: np.ndarray) -> np.ndarray:
         """(N,) bool for centres (N, 3): True where a scene point may be within ``reach``."""
@@ -234,8 +236,14 @@ class CollisionChecker:
     allowed_points_mask: optional (M,) bool over ``scene.points``; True points are ignored.
     """
 
-    def __init__(self, model: RobotModel, dock, scene: SceneObstacles | None = None,
-                 margin: float = 0.0, allowed_points_mask=None) -> None:
+    def __init__(
+        self,
+        model: RobotModel,
+        dock,
+        scene: SceneObstacles | None = None,
+        margin: float = 0.0,
+        allowed_points_mask=None,
+    ) -> None:
         self.model, self.dock, self.margin = model, np.asarray(dock, dtype=np.float64), float(margin)
         self.spheres = sphere_model(model)
         self.world_T_origin = model.world_T_origin(self.dock)
@@ -249,7 +257,7 @@ class CollisionChecker:
 
     def _set_scene(self, scene: SceneObstacles | None) -> None:
         self.scene = scene
-        self._reach = float(self.spheres.radius.max()) + self.margin + 1e-6
+        self._reach = float(self.spheres.radius[self.spheres.moving].max()) + self.margin + 1e-6
         has = scene is not None and scene.tree is not None
         self._broad = _Broadphase(scene.points, self._reach) if has else None
 
@@ -298,8 +306,9 @@ class CollisionChecker:
         if len(gap) and gap.min() <= 0:
             a, b = self.spheres.pairs[int(np.argmin(gap))]
             names = self.spheres.link_names
-            reasons.append(f"self-collision {names[self.spheres.link[a]]} / {names[self.spheres.link[b]]}"
-                           f" ({-gap.min():.3f} m)")
+            reasons.append(
+                f"self-collision {names[self.spheres.link[a]]} / {names[self.spheres.link[b]]} ({-gap.min():.3f} m)"
+            )
         gap = self._scene_gap(c)[0]
         if len(gap) and gap.min() <= 0:
             link = self.spheres.link_names[self.spheres.link[self._mov[int(np.argmin(gap))]]]

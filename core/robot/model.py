@@ -162,9 +162,7 @@ class RobotModel:
         self.tcp_T_ee = frames.pose_matrix(np.zeros(3), frames.rotation_to_matrix(cfg.ee_rotation, "quat_wxyz"))
         self.ee_T_tcp = frames.invert(self.tcp_T_ee)
         geom_frames = {g.parentFrame for g in (*coll.geometryObjects, *vis.geometryObjects)}
-        self.link_fids = [
-            i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY and i in geom_frames
-        ]
+        self.link_fids = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY and i in geom_frames]
         self.link_names = [model.frames[i].name for i in self.link_fids]
 
     def _home(self, cfg: RobotConfig) -> np.ndarray:
@@ -241,7 +239,11 @@ class RobotModel:
         m, d, fid = self.pin_model, self.data, self.ee_fid
         lo, hi, ptol, rtol = self.lower, self.upper, tol[0], tol[1]
         fk, upd, log6, jac, posv = (
-            pin.forwardKinematics, pin.updateFramePlacement, pin.log6, pin.computeFrameJacobian, lapack.dposv
+            pin.forwardKinematics,
+            pin.updateFramePlacement,
+            pin.log6,
+            pin.computeFrameJacobian,
+            lapack.dposv,
         )
         eye6, local = np.eye(6), pin.LOCAL
         pe = re = math.inf

@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-
 from dockanywhere.core import frames
 from dockanywhere.core.cli import main
 from dockanywhere.core.dataset import load_description, open_dataset

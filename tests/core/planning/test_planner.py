@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from dockanywhere.core import frames
 from dockanywhere.core.planning import (
     PlannerConfig,

@@ -3,7 +3,6 @@
 import numpy as np
 import pinocchio as pin
 import pytest
-
 from dockanywhere.core import frames
 from dockanywhere.core.robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles, sphere_model
 from dockanywhere.core.robot.collision import _link_points

@@ -1,0 +1,33 @@
+"""The wheel installs under one package name and its CLI runs in a fresh venv."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import venv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_wheel_in_fresh_venv(tmp_path):
+    dist = tmp_path / "dist"
+    subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist), str(ROOT)],
+                   check=True, capture_output=True)
+    wheel = next(dist.glob("dockanywhere-*.whl"))
+    tops = {n.split("/")[0] for n in zipfile.ZipFile(wheel).namelist()}
+    assert {t for t in tops if not t.endswith(".dist-info")} == {"dockanywhere"}, tops
+    env = tmp_path / "venv"
+    venv.create(env, with_pip=True)
+    py = env / "bin" / "python"
+    # --no-deps: the point is the package layout and the entry point, not re-downloading pinocchio
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)], check=True)
+    res = subprocess.run([str(env / "bin" / "dockanywhere"), "--help"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "augment" in res.stdout and "inspect" in res.stdout
+    res = subprocess.run([str(py), "-c", "import core"], capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode != 0  # no generic top-level name claimed
