@@ -48,7 +48,8 @@ def _add_source_args(p: argparse.ArgumentParser) -> None:
 def _add_augment_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("docks")
     g.add_argument("--docks", type=int, metavar="N", help="sample N feasible docks per source episode")
-    g.add_argument("--dock", action="append", metavar="X,Y,YAW", help="explicit dock (m, m, rad); repeatable; write --dock=-0.1,0,0 for negative x")
+    g.add_argument("--dock", action="append", metavar="X,Y,YAW",
+                   help="explicit dock (m, m, rad); repeatable; write --dock=-0.1,0,0 for negative x")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--distance-ratio", type=_pair, default=(0.85, 1.15), metavar="LO,HI")
     g.add_argument("--bearing-deg", type=_pair, default=(-20.0, 20.0), metavar="LO,HI")
