@@ -21,7 +21,7 @@ from .. import frames
 from ..docks.feasibility import COLLISION, PLANNING, REACHABILITY, Infeasible
 from ..parsing.parse import ParsedEpisode
 from ..parsing.segments import MOTION, SKILL
-from ..planning import PlannerConfig, PlanningError, plan_segment, scaled_frame_count
+from ..planning import PlannerConfig, PlanningError, plan_joint_path, plan_segment, scaled_frame_count
 from ..robot import CollisionChecker, RobotModel
 
 
@@ -126,8 +126,6 @@ def _plan(robot, checker, parsed, seg, q_a, q_b, dock, *, include_start: bool, c
     n = seg.length
     try:
         if cfg.scale_frames:
-            from ..planning import plan_joint_path
-
             path = plan_joint_path(checker, q_a, q_b, cfg.planner)
             src = parsed.action_poses[max(seg.start - 1, 0):seg.stop + 1]
             n = scaled_frame_count(path, robot, dock, n, float(frames.pose_step_lengths(src).sum()))

@@ -75,7 +75,9 @@ def synthesize(episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, *, 
         if seg["kind"] == "skill":
             skill[seg["output"][0]:seg["output"][1]] = True
     dT = gen.poses @ frames.invert(parsed.action_poses[src])  # (T', 4, 4)
-    pc = episode.point_cloud[src].copy()
+    src_pc = episode.point_cloud[src]  # fancy indexing already copies
+    src_action = episode.action[src]
+    pc = src_pc.copy()
     moving = parsed.masks.moving[src] & ~skill[:, None]
     labels = parsed.masks.labels[src]
     xyz = pc[..., :3].astype(np.float64)
@@ -93,10 +95,10 @@ def synthesize(episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, *, 
     state_src = episode.state[src]
     new_ee = dT @ parsed.ee_poses[src]
     state = attrs.state.with_poses(state_src, new_ee, attrs.rotation)
-    action = attrs.action.with_poses(episode.action[src], gen.poses, attrs.rotation)
+    action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation)
     # Skill frames are the source's, bit for bit.
     state[skill] = state_src[skill]
-    action[skill] = episode.action[src][skill]
-    pc[skill] = episode.point_cloud[src][skill]
+    action[skill] = src_action[skill]
+    pc[skill] = src_pc[skill]
     joint_pos = gen.joints.astype(np.float32) if episode.joint_pos is not None else None
     return SyntheticEpisode(pc, state.astype(np.float32), action.astype(np.float32), labels, joint_pos)
