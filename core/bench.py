@@ -14,36 +14,44 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import DatasetWriter, SourceDataset
+from .dataset import BackgroundWriter, DatasetWriter, SourceDataset
 from .pipeline import AugmentConfig, augment
 
 
 def _copy_times(source: SourceDataset, out: Path, episodes: list[int]) -> list[float]:
-    times = []
-    with DatasetWriter(out, source.attrs) as w:
+    """Wall seconds per copied episode through the same reader and background writer."""
+    t0 = time.perf_counter()
+    with BackgroundWriter(DatasetWriter(out, source.attrs)) as w:
         for i in episodes:
-            t0 = time.perf_counter()
             ep = source.episode(i)
             w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose, source_episode=i,
                           point_label=ep.point_label, joint_pos=ep.joint_pos, env_seed=ep.env_seed)
-            times.append(time.perf_counter() - t0)
-    return times
+    return [(time.perf_counter() - t0) / len(episodes)] * len(episodes)
 
 
 def _per_output(report: dict) -> tuple[list[float], dict[str, list[float]]]:
-    shares: dict[int, dict[str, float]] = {}
-    outputs: dict[int, int] = {}
+    """Main-thread wall milliseconds per output episode, and stage times per episode.
+
+    An output's wall time is its own (replan, synthesize, visibility, waiting for
+    the writer) plus an equal share of what its source episode cost besides its
+    outputs (read, parse, refused docks) and of the job's final flush. The writer
+    thread's "write" time overlaps this and is reported as a stage only.
+    """
+    outputs: dict[int, list[dict]] = {}
     for ep in report["episodes"]:
-        outputs[ep["source_episode"]] = outputs.get(ep["source_episode"], 0) + 1
-    for src in report["source_episodes"]:
-        n = max(outputs.get(src["episode"], 0), 1)
-        shares[src["episode"]] = {k: v / n for k, v in src["stages_ms"].items()}
+        outputs.setdefault(ep["source_episode"], []).append(ep)
+    close_ms = report["timing"].get("close", 0.0) * 1000 / max(len(report["episodes"]), 1)
     totals, stages = [], {}
-    for ep in report["episodes"]:
-        st = ep["stages_ms"] | shares[ep["source_episode"]]
-        totals.append(sum(st.values()))
-        for k, v in st.items():
-            stages.setdefault(k, []).append(v)
+    for src in report["source_episodes"]:
+        eps = outputs.get(src["episode"], [])
+        if not eps:
+            continue
+        overhead = (src["wall_ms"] - sum(e["wall_ms"] for e in eps)) / len(eps)
+        share = {k: v / len(eps) for k, v in src["stages_ms"].items()}
+        for ep in eps:
+            totals.append(ep["wall_ms"] + overhead + close_ms)
+            for k, v in (ep["stages_ms"] | share).items():
+                stages.setdefault(k, []).append(v)
     return totals, stages
 
 
@@ -76,4 +84,6 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3) -> dic
         "copy_per_episode_ms": {"median": round(float(np.median(copy_ms)), 3)},
         "ratio_to_copy": round(float(np.median(ms) / np.median(copy_ms)), 2),
         "stages_ms": {k: round(float(np.median(v)), 3) for k, v in sorted(stages.items())},
+        "note": "per_episode_ms is main-thread wall time including refused docks and an equal share of read, "
+                "parse and the final flush; stage 'write' runs on the writer thread, overlapping the others",
     }

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import frames
-from .dataset import DatasetError, DatasetWriter, SourceDataset
+from .dataset import BackgroundWriter, DatasetError, DatasetWriter, SourceDataset
 from .docks.feasibility import BUDGET, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
 from .docks.proposals import SampleSpec, sample_docks
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
@@ -26,7 +26,9 @@ from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
 from .synthesis.observations import SyntheticEpisode, synthesize
 
-STAGES = ("read", "parse", "replan", "synthesize", "visibility", "write")
+# "write" runs on the writer thread, overlapping the next episode's work; the
+# main thread only waits ("write_wait") when the writer falls behind.
+STAGES = ("read", "parse", "replan", "synthesize", "visibility", "write_wait", "write")
 
 
 class AugmentError(ValueError):
@@ -225,8 +227,9 @@ def _r(dock) -> list[float]:
     return [round(float(v), 6) for v in dock]
 
 
-def _episode_report(acc: Accepted, start: int, write_s: float) -> dict:
+def _episode_report(acc: Accepted, start: int, wait_s: float) -> dict:
     n = len(acc.episode.state)
+    own = acc.stages_s | {"write_wait": wait_s}
     return {
         "source_episode": acc.source_episode,
         "dock": _r(acc.dock),
@@ -234,7 +237,8 @@ def _episode_report(acc: Accepted, start: int, write_s: float) -> dict:
         "segments": acc.actions.segments,
         "checks": acc.checks,
         "ee_path": np.round(acc.actions.poses[:, :2, 3], 4).tolist(),
-        "stages_ms": {k: round(v * 1000, 3) for k, v in (acc.stages_s | {"write": write_s}).items()},
+        "stages_ms": {k: round(v * 1000, 3) for k, v in own.items()},
+        "wall_ms": round(sum(own.values()) * 1000, 3),
     }
 
 
@@ -262,13 +266,13 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
     report = {"source": str(source.path), "episodes": [], "rejected": [], "source_episodes": []}
     bar = tqdm(total=len(indices) * per_ep, unit="ep", desc="augment", disable=not progress)
     attrs = source.attrs
-    writer = DatasetWriter(out_path, attrs, overwrite=overwrite)
+    writer = BackgroundWriter(DatasetWriter(out_path, attrs, overwrite=overwrite))
     cursor = 0
 
     def on_result(res) -> None:
         nonlocal cursor
         if isinstance(res, Accepted):
-            with timer("write"):
+            with timer("write_wait"):
                 e = res.episode
                 writer.add_episode(e.point_cloud, e.state, e.action, base_pose=res.dock,
                                    source_episode=res.source_episode, point_label=e.point_label,
@@ -287,19 +291,28 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
     try:
         with writer:
             for i in indices:
+                t_src = time.perf_counter()
                 aug = EpisodeAugmenter(source, i, cfg, robot, timer)
                 source_env_seed = aug.episode.env_seed
-                report["source_episodes"].append(aug.parsed.summary() | {
+                summary = aug.parsed.summary() | {
                     "dock": _r(aug.source_dock),
-                    "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()}})
+                    "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()}}
+                report["source_episodes"].append(summary)
                 aug.run(on_result)
+                # everything this source episode cost the main thread: read, parse, refused docks, waits
+                summary["wall_ms"] = round((time.perf_counter() - t_src) * 1000, 3)
             if not report["episodes"]:
                 raise AugmentError(_nothing_accepted(report["rejected"]))
+            t_close = time.perf_counter()
+        report["timing"] = {"close": round(time.perf_counter() - t_close, 4)}
     except DatasetError as e:
         raise AugmentError(str(e)) from None
     finally:
         bar.close()
-    report["timing"] = {k: round(v, 4) for k, v in timer.total.items()} | {
+    for ep, w in zip(report["episodes"], writer.write_seconds, strict=True):
+        ep["stages_ms"]["write"] = round(w * 1000, 3)
+        timer.total["write"] += w
+    report["timing"] |= {k: round(v, 4) for k, v in timer.total.items()} | {
         "total": round(time.perf_counter() - t_job, 4)}
     report["feasibility"] = {"visibility": "checked" if attrs.camera is not None
                              else "skipped: the source has no camera attribute",

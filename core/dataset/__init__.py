@@ -1,5 +1,6 @@
 """Dataset I/O: contract v1 (see contract.py), descriptions, reader and writer."""
 
+from .background import BackgroundWriter
 from .contract import (
     ATTR_NAME,
     CONTRACT_VERSION,
@@ -40,6 +41,7 @@ __all__ = [
     "KEY_STATE",
     "ROT_DELTA",
     "ActionLayout",
+    "BackgroundWriter",
     "CameraSpec",
     "ColumnLayout",
     "DatasetAttrs",

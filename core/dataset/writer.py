@@ -6,7 +6,7 @@ only whole ``chunk_frames`` chunks are appended to the zarr arrays (the last, pa
 on close), so memory is bounded by ``chunk_frames`` + one episode and no chunk is written
 twice. On an error inside the ``with`` block nothing appears under the final name.
 
-Layout written: zarr format 2, Blosc zstd clevel 3 with byte shuffle, chunks
+Layout written: zarr format 2, Blosc zstd clevel 1 with byte shuffle, chunks
 ``(chunk_frames, ...)`` along time for ``data/*``, one chunk for ``meta/*``.
 """
 
@@ -37,7 +37,9 @@ from .contract import (
     DatasetError,
 )
 
-COMPRESSOR = Blosc(cname="zstd", clevel=3, shuffle=Blosc.SHUFFLE)
+# Level 1: six times faster to encode than level 3 for ~6% more bytes on point clouds
+# (measured on flower: 4.9 vs 30 ms per 100 frames, ratio 1.47 vs 1.57).
+COMPRESSOR = Blosc(cname="zstd", clevel=1, shuffle=Blosc.SHUFFLE)
 
 
 def _float(key: str, x: Any, ndim: int) -> np.ndarray:

@@ -38,28 +38,25 @@ class SyntheticEpisode:
     joint_pos: np.ndarray | None
 
 
-def _robot_link_of_points(robot, joints_src: np.ndarray, source_dock, xyz: np.ndarray) -> np.ndarray:
-    """Index of the nearest arm link (by its collision spheres) for every point.
+def _linkwise_points(robot, joint_src: np.ndarray, joint_new: np.ndarray, source_dock, dock,
+                     frame_idx: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Move robot points with the arm link each belongs to.
 
-    joints_src ``(F, dof)`` source joints; xyz ``(F, N, 3)`` world. Returns ``(F, N) int``
-    indices into ``robot.link_names``.
+    joint_src, joint_new ``(T', dof)`` source and replanned joints per output frame;
+    frame_idx ``(M,) int`` output frame of each point; xyz ``(M, 3)`` world source
+    positions. A point belongs to the link of its nearest collision sphere at the
+    source joints. Returns ``(M, 3) float64`` world.
     """
     from ..robot.collision import CollisionChecker
 
+    rows, inv = np.unique(frame_idx, return_inverse=True)
     checker = CollisionChecker(robot, source_dock)
-    centres = checker.sphere_centers(joints_src)  # (F, S, 3)
-    radius = checker.spheres.radius
-    d = np.linalg.norm(xyz[:, :, None, :] - centres[:, None, :, :], axis=3) - radius[None, None, :]
-    return checker.spheres.link[np.argmin(d, axis=2)]
-
-
-def _linkwise_transforms(robot, joint_src, joint_new, source_dock, dock, link_idx) -> np.ndarray:
-    """Per-point transforms ``(F, N, 4, 4)`` moving each point with its link."""
-    L_src = robot.link_poses(joint_src, source_dock)  # (F, L, 4, 4)
-    L_new = robot.link_poses(joint_new, dock)
-    per_link = L_new @ frames.invert(L_src)
-    F = len(link_idx)
-    return per_link[np.arange(F)[:, None], link_idx]
+    centres = checker.sphere_centers(joint_src[rows])  # (R, S, 3)
+    d = np.linalg.norm(xyz[:, None, :] - centres[inv], axis=2) - checker.spheres.radius[None]
+    link = checker.spheres.link[np.argmin(d, axis=1)]  # indices into robot.link_names
+    per_link = robot.link_poses(joint_new[rows], dock) @ frames.invert(robot.link_poses(joint_src[rows], source_dock))
+    T = per_link[inv, link]  # (M, 4, 4)
+    return np.einsum("mij,mj->mi", T[:, :3, :3], xyz) + T[:, :3, 3]
 
 
 def synthesize(episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, *, robot=None,
@@ -75,30 +72,27 @@ def synthesize(episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, *, 
         if seg["kind"] == "skill":
             skill[seg["output"][0]:seg["output"][1]] = True
     dT = gen.poses @ frames.invert(parsed.action_poses[src])  # (T', 4, 4)
-    src_pc = episode.point_cloud[src]  # fancy indexing already copies
+    pc = episode.point_cloud[src]  # fancy indexing copies: the source stays untouched
     src_action = episode.action[src]
-    pc = src_pc.copy()
     moving = parsed.masks.moving[src] & ~skill[:, None]
     labels = parsed.masks.labels[src]
-    xyz = pc[..., :3].astype(np.float64)
-    moved = frames.transform_points(dT, xyz)
+    # Only the moving points of motion frames change: gather them instead of
+    # transforming (and then discarding) every point of every frame.
+    f, n = np.nonzero(moving)
+    xyz = pc[f, n, :3].astype(np.float64)  # (M, 3)
+    moved = np.einsum("mij,mj->mi", dT[f, :3, :3], xyz) + dT[f, :3, 3]
     if episode.joint_pos is not None and robot is not None:
-        arm = moving & (labels == LABEL_ROBOT)
-        rows = np.nonzero(arm.any(axis=1))[0]
-        if len(rows):
-            link_idx = _robot_link_of_points(robot, episode.joint_pos[src[rows]], source_dock, xyz[rows])
-            Tl = _linkwise_transforms(robot, episode.joint_pos[src[rows]], gen.joints[rows], source_dock, dock,
-                                      link_idx)
-            linked = np.einsum("fnij,fnj->fni", Tl[..., :3, :3], xyz[rows]) + Tl[..., :3, 3]
-            moved[rows] = np.where(arm[rows, :, None], linked, moved[rows])
-    pc[..., :3] = np.where(moving[..., None], moved, xyz).astype(np.float32)
+        arm = labels[f, n] == LABEL_ROBOT  # held objects still follow the end effector
+        if arm.any():
+            moved[arm] = _linkwise_points(robot, episode.joint_pos[src], gen.joints, source_dock, dock,
+                                          f[arm], xyz[arm])
+    pc[f, n, :3] = moved.astype(np.float32)
     state_src = episode.state[src]
     new_ee = dT @ parsed.ee_poses[src]
     state = attrs.state.with_poses(state_src, new_ee, attrs.rotation)
     action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation)
-    # Skill frames are the source's, bit for bit.
+    # Skill frames are the source's, bit for bit (their points were never touched).
     state[skill] = state_src[skill]
     action[skill] = src_action[skill]
-    pc[skill] = src_pc[skill]
     joint_pos = gen.joints.astype(np.float32) if episode.joint_pos is not None else None
     return SyntheticEpisode(pc, state.astype(np.float32), action.astype(np.float32), labels, joint_pos)

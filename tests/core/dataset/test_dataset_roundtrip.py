@@ -59,7 +59,7 @@ def test_output_is_plain_zarr2(name: str, tmp_path: Path) -> None:
         meta = json.loads((out / key / ".zarray").read_text())
         assert meta["zarr_format"] == 2
         assert arr.chunks[0] == 100 and arr.chunks[1:] == arr.shape[1:]
-        assert meta["compressor"] == {"id": "blosc", "cname": "zstd", "clevel": 3, "shuffle": 1, "blocksize": 0}
+        assert meta["compressor"] == {"id": "blosc", "cname": "zstd", "clevel": 1, "shuffle": 1, "blocksize": 0}
         assert arr.dtype == np.float32
     assert g["meta/episode_ends"].dtype == np.int64
     assert g["meta/base_pose"].dtype == np.float64 and g["meta/base_pose"].shape == (3, 3)
