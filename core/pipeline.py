@@ -251,8 +251,15 @@ def write_json_atomic(path: str | os.PathLike, obj: dict) -> None:
 
 
 def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConfig, *, overwrite: bool = False,
-            progress: bool = True, on_progress: Callable[[float, str], None] | None = None) -> dict:
-    """Augment ``source`` into a new dataset at ``out_path``; returns the report dict."""
+            progress: bool = True, on_progress: Callable[[float, str], None] | None = None,
+            allow_empty: bool = False) -> dict:
+    """Augment ``source`` into a new dataset at ``out_path``; returns the report dict.
+
+    on_progress(fraction, stage) is called after every proposal; an exception it
+    raises (a cancelled job) aborts the run and nothing is written. allow_empty:
+    when no dock is accepted, return the report (``"output": None``) instead of
+    raising; a job split into parts uses it, since one part may accept nothing.
+    """
     from tqdm import tqdm
 
     t_job = time.perf_counter()
@@ -302,7 +309,9 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
                 # everything this source episode cost the main thread: read, parse, refused docks, waits
                 summary["wall_ms"] = round((time.perf_counter() - t_src) * 1000, 3)
             if not report["episodes"]:
-                raise AugmentError(_nothing_accepted(report["rejected"]))
+                if not allow_empty:
+                    raise AugmentError(nothing_accepted(report["rejected"]))
+                writer.abort()
             t_close = time.perf_counter()
         report["timing"] = {"close": round(time.perf_counter() - t_close, 4)}
     except DatasetError as e:
@@ -317,11 +326,11 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
     report["feasibility"] = {"visibility": "checked" if attrs.camera is not None
                              else "skipped: the source has no camera attribute",
                              "reachability": "IK for every skill frame", "collision": "replanned with OMPL"}
-    report["output"] = str(out_path)
+    report["output"] = str(out_path) if report["episodes"] else None
     return report
 
 
-def _nothing_accepted(rejected: list[dict]) -> str:
+def nothing_accepted(rejected: list[dict]) -> str:
     counts: dict[str, int] = defaultdict(int)
     for r in rejected:
         counts[r["reason"]] += 1

@@ -1,0 +1,64 @@
+"""Assemble an augmentation that ran in parts (one per source episode) into one dataset.
+
+A job split over several workers runs :func:`pipeline.augment` once per part
+with ``cfg.episodes`` set to that part's source episodes. Dock sampling is
+seeded by (seed, source episode) and planning by its own seed, so the parts
+concatenated in order are the same dataset, episode for episode and byte for
+byte in every array, as one run over all episodes; the merged report is the
+same as that run's, but for timings.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from .dataset import DatasetWriter, open_dataset
+from .pipeline import AugmentError, nothing_accepted
+
+
+def merge_reports(reports: Sequence[dict], output: str | None) -> dict:
+    """One report from the parts' reports, in part order; output frames are renumbered."""
+    merged: dict = {"source": reports[0]["source"], "episodes": [], "rejected": [], "source_episodes": []}
+    cursor = 0
+    timing: dict[str, float] = {}
+    for rep in reports:
+        for ep in rep["episodes"]:
+            n = ep["frames"][1] - ep["frames"][0]
+            merged["episodes"].append(ep | {"frames": [cursor, cursor + n]})
+            cursor += n
+        merged["rejected"] += rep["rejected"]
+        merged["source_episodes"] += rep["source_episodes"]
+        for k, v in rep.get("timing", {}).items():
+            timing[k] = round(timing.get(k, 0.0) + v, 4)
+    merged["timing"] = timing
+    merged["feasibility"] = reports[0].get("feasibility", {})
+    merged["output"] = output
+    return merged
+
+
+def merge_parts(parts: Sequence[tuple[str | os.PathLike | None, dict]], out_path: str | os.PathLike,
+                *, overwrite: bool = False) -> dict:
+    """Concatenate part datasets into ``out_path`` and return the merged report.
+
+    parts: ``(dataset path or None when the part accepted nothing, its report)`` in
+    source-episode order. Raises AugmentError when no part accepted a dock.
+    """
+    if not parts:
+        raise AugmentError("nothing to merge: no parts")
+    reports = [rep for _, rep in parts]
+    paths = [Path(p) for p, rep in parts if p is not None and rep["episodes"]]
+    if not paths:
+        raise AugmentError(nothing_accepted([r for rep in reports for r in rep["rejected"]]))
+    first = open_dataset(paths[0])
+    with DatasetWriter(out_path, first.attrs, overwrite=overwrite) as w:
+        for path in paths:
+            ds = open_dataset(path)
+            if ds.attrs.to_dict() != first.attrs.to_dict():
+                raise AugmentError(f"{path}: its dataset attribute differs from the first part's")
+            for ep in ds:
+                w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose,
+                              source_episode=ep.source_episode, point_label=ep.point_label,
+                              joint_pos=ep.joint_pos, env_seed=ep.env_seed)
+    return merge_reports(reports, str(out_path))
