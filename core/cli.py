@@ -106,29 +106,27 @@ def load_source(args):
     return open_dataset(args.source, desc)
 
 
-def augment_config(args):
-    """An ``AugmentConfig`` from the parsed flags."""
-    from .docks.proposals import SampleSpec, parse_dock
-    from .parsing.parse import ParseConfig
-    from .parsing.segments import SegmentConfig
-    from .pipeline import AugmentConfig
-    from .planning import PlannerConfig
-    from .synthesis.actions import ActionConfig
-
+def augment_request(args) -> dict:
+    """The JSON request (``core.request``) the flags describe: the same one the service takes."""
     if (args.docks is None) == (args.dock is None):
         raise ValueError("give --docks N or one or more --dock x,y,yaw")
-    sample = docks = None
+    req: dict = {"seed": args.seed, "episodes": list(args.episodes) if args.episodes else None,
+                 "options": {"threshold": args.threshold, "anchor": args.anchor, "fine_motion": not args.no_fine_motion,
+                             "boundaries": list(args.boundaries) if args.boundaries else None,
+                             "scale_frames": args.scale_frames, "planner": args.planner}}
     if args.docks is not None:
-        sample = SampleSpec(count=args.docks, distance_ratio=args.distance_ratio, bearing_deg=args.bearing_deg,
-                            yaw_deg=args.yaw_deg, seed=args.seed, budget=args.budget)
+        req["sample"] = {"count": args.docks, "distance_ratio": list(args.distance_ratio),
+                         "bearing_deg": list(args.bearing_deg), "yaw_deg": list(args.yaw_deg), "budget": args.budget}
     else:
-        docks = tuple(tuple(parse_dock(d).tolist()) for d in args.dock)
-    parse = ParseConfig(segments=SegmentConfig(threshold=args.threshold, anchor=args.anchor,
-                                               fine_motion=not args.no_fine_motion),
-                        boundaries=args.boundaries)
-    actions = ActionConfig(planner=PlannerConfig(planner=args.planner, seed=args.seed),
-                           scale_frames=args.scale_frames)
-    return AugmentConfig(docks=docks, sample=sample, parse=parse, actions=actions, episodes=args.episodes)
+        req["docks"] = list(args.dock)
+    return req
+
+
+def augment_config(args):
+    """An ``AugmentConfig`` from the parsed flags."""
+    from .request import augment_config_from_request
+
+    return augment_config_from_request(augment_request(args))
 
 
 def cmd_inspect(args) -> int:

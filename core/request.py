@@ -1,0 +1,81 @@
+"""An augmentation request as plain JSON, the one mapping to :class:`AugmentConfig`.
+
+The CLI's flags and the service's ``POST /v1/jobs/augment`` body both become
+this dict, so the same request gives the same dataset wherever it runs::
+
+    {"docks": [[x, y, yaw], ...]}            # explicit world docks, m and rad
+    | {"sample": {"count": 4, "distance_ratio": [0.85, 1.15], "bearing_deg": [-20, 20],
+                  "yaw_deg": [-15, 15], "budget": null}},
+    "seed": 0, "episodes": null | [0, 2],
+    "options": {"threshold": 0.1, "anchor": "contact", "fine_motion": true,
+                "boundaries": null | [0, 5, 39, 46], "scale_frames": false, "planner": "RRTConnect"}
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from .docks.proposals import SampleSpec, parse_dock
+from .parsing.parse import ParseConfig
+from .parsing.segments import SegmentConfig
+from .pipeline import AugmentConfig
+from .planning import PlannerConfig
+from .synthesis.actions import ActionConfig
+
+OPTION_DEFAULTS: dict[str, Any] = {"threshold": 0.1, "anchor": "contact", "fine_motion": True, "boundaries": None,
+                                   "scale_frames": False, "planner": "RRTConnect"}
+SAMPLE_DEFAULTS: dict[str, Any] = {"distance_ratio": (0.85, 1.15), "bearing_deg": (-20.0, 20.0),
+                                   "yaw_deg": (-15.0, 15.0), "budget": None}
+
+
+def _pair(name: str, v: Any) -> tuple[float, float]:
+    if not isinstance(v, list | tuple) or len(v) != 2:
+        raise ValueError(f"sample.{name}: expected [lo, hi], got {v!r}")
+    return float(v[0]), float(v[1])
+
+
+def _sample(spec: Mapping[str, Any], seed: int) -> SampleSpec:
+    unknown = set(spec) - set(SAMPLE_DEFAULTS) - {"count"}
+    if unknown:
+        raise ValueError(f"sample: unknown field {sorted(unknown)[0]!r}")
+    s = SAMPLE_DEFAULTS | dict(spec)
+    if "count" not in spec:
+        raise ValueError("sample: 'count' is required")
+    return SampleSpec(count=int(s["count"]), distance_ratio=_pair("distance_ratio", s["distance_ratio"]),
+                      bearing_deg=_pair("bearing_deg", s["bearing_deg"]), yaw_deg=_pair("yaw_deg", s["yaw_deg"]),
+                      seed=seed, budget=None if s["budget"] is None else int(s["budget"]))
+
+
+def _dock(d: Any) -> tuple[float, float, float]:
+    if isinstance(d, str):
+        return tuple(parse_dock(d).tolist())
+    if not isinstance(d, list | tuple) or len(d) != 3 or any(isinstance(v, bool | str) for v in d):
+        raise ValueError(f"dock {d!r}: expected [x, y, yaw] (three numbers)")
+    return tuple(parse_dock(",".join(repr(float(v)) for v in d)).tolist())
+
+
+def augment_config_from_request(req: Mapping[str, Any]) -> AugmentConfig:
+    """Validate a request dict and build the config; ValueError names the bad field."""
+    seed = req.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed: need a non-negative integer, got {seed!r}")
+    if (req.get("docks") is None) == (req.get("sample") is None):
+        raise ValueError("give either 'docks' (a list of [x, y, yaw]) or 'sample' ({count, ...}), not both")
+    docks = sample = None
+    if req.get("docks") is not None:
+        docks = tuple(_dock(d) for d in req["docks"])
+    else:
+        sample = _sample(req["sample"], seed)
+    opts = dict(req.get("options") or {})
+    unknown = set(opts) - set(OPTION_DEFAULTS)
+    if unknown:
+        raise ValueError(f"options: unknown option {sorted(unknown)[0]!r}")
+    o = OPTION_DEFAULTS | opts
+    parse = ParseConfig(segments=SegmentConfig(threshold=float(o["threshold"]), anchor=o["anchor"],
+                                               fine_motion=bool(o["fine_motion"])),
+                        boundaries=None if o["boundaries"] is None else tuple(int(b) for b in o["boundaries"]))
+    actions = ActionConfig(planner=PlannerConfig(planner=o["planner"], seed=seed), scale_frames=bool(o["scale_frames"]))
+    episodes = req.get("episodes")
+    return AugmentConfig(docks=docks, sample=sample, parse=parse, actions=actions,
+                         episodes=None if episodes is None else tuple(int(e) for e in episodes))
