@@ -65,7 +65,9 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--episodes", type=_ints, help="only these source episodes")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(extensions=()) -> argparse.ArgumentParser:
+    """The parser; each extension ``register(subparsers) -> {command: handler}`` adds its commands
+    (the service adds ``serve`` and ``submit``), recorded in ``parser.handlers``."""
     parser = argparse.ArgumentParser(prog="dockanywhere", description=(
         "Turn demonstrations recorded at one docking point into physically consistent demonstrations "
         "from many docking points (DockAnywhere)."))
@@ -87,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_source_args(p)
     _add_augment_args(p)
     p.add_argument("--repeat", type=int, default=3)
+    parser.handlers = dict(COMMANDS)
+    for register in extensions:
+        parser.handlers |= register(sub)
     return parser
 
 
@@ -172,10 +177,11 @@ def cmd_bench(args) -> int:
 COMMANDS = {"inspect": cmd_inspect, "augment": cmd_augment, "plot": cmd_plot, "bench": cmd_bench}
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: list[str] | None = None, extensions=()) -> int:
+    parser = build_parser(extensions)
+    args = parser.parse_args(argv)
     try:
-        return COMMANDS[args.command](args)
+        return parser.handlers[args.command](args)
     except USER_ERRORS as e:
         if os.environ.get("DOCKANYWHERE_DEBUG"):
             raise

@@ -1,1 +1,3 @@
-"""HTTP front end (arrives with issue 3)."""
+"""HTTP front end and job records: FastAPI app, storage, queue client (no heavy imports)."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,1 @@
+"""The HTTP API: dependencies, limits and one router per resource."""

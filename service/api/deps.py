@@ -1,0 +1,50 @@
+"""Annotated dependencies: the app's shared state and the caller's identity."""
+
+from __future__ import annotations
+
+import hmac
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from ..queue import Dispatcher
+from ..records import Records, owner_id
+from ..settings import Settings
+from ..storage import ObjectStore
+
+
+@dataclass
+class AppState:
+    """What every request handler may use; built once in the app's lifespan."""
+
+    settings: Settings
+    records: Records
+    store: ObjectStore
+    dispatcher: Dispatcher
+
+
+def get_state(request: Request) -> AppState:
+    return request.app.state.dockanywhere
+
+
+StateDep = Annotated[AppState, Depends(get_state)]
+_bearer = HTTPBearer(auto_error=False, description="an API token from DOCKANYWHERE_API_TOKENS")
+
+
+def current_owner(state: StateDep,
+                  creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> str:
+    """The owner id of the bearer token; 401 without a valid one."""
+    if creds is None or creds.scheme.lower() != "bearer":
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing bearer token (Authorization: Bearer <token>)",
+                            headers={"WWW-Authenticate": "Bearer"})
+    given = creds.credentials.encode()
+    # compare with every token so the time taken does not reveal which one nearly matched
+    matches = [hmac.compare_digest(given, t.encode()) for t in state.settings.api_tokens]
+    if not any(matches):
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid API token", headers={"WWW-Authenticate": "Bearer"})
+    return owner_id(creds.credentials)
+
+
+OwnerDep = Annotated[str, Depends(current_owner)]

@@ -1,0 +1,125 @@
+"""``/v1/datasets``: upload (validated with the core reader) and read back."""
+
+from __future__ import annotations
+
+import io
+import logging
+import shutil
+import tempfile
+from pathlib import Path, PurePath
+from typing import Annotated
+
+import yaml
+from dockanywhere.core.dataset import DatasetError, open_dataset
+from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
+from fastapi.concurrency import run_in_threadpool
+
+from ... import keys
+from ...queue import TASK_INSPECT
+from ...records import DatasetRecord, new_id
+from ...schemas.datasets import DatasetList, DatasetPublic
+from ...uploads import UploadError, extract_zarr_zip
+from ..deps import AppState, OwnerDep, StateDep
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
+COPY_CHUNK = 1 << 20
+
+
+def to_public(rec: DatasetRecord) -> DatasetPublic:
+    return DatasetPublic(id=rec.id, name=rec.name, created_at=rec.created_at, size_bytes=rec.size_bytes,
+                         summary=rec.summary, inspect_state=rec.inspect_state, inspect=rec.inspect)
+
+
+def _unprocessable(msg: str) -> HTTPException:
+    return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, msg)
+
+
+def _copy_limited(src, dst: Path, limit: int) -> int:
+    """Copy an upload to disk in chunks; 413 past ``limit`` bytes."""
+    n = 0
+    with open(dst, "wb") as out:
+        while chunk := src.read(COPY_CHUNK):
+            n += len(chunk)
+            if n > limit:
+                raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"upload over the limit of {limit} bytes")
+            out.write(chunk)
+    return n
+
+
+def _description(text: bytes | None) -> dict | None:
+    if text is None:
+        return None
+    try:
+        desc = yaml.safe_load(text.decode("utf-8"))
+    except (UnicodeDecodeError, yaml.YAMLError) as e:
+        raise _unprocessable(f"describe: not a YAML document ({str(e).splitlines()[0]})") from None
+    if not isinstance(desc, dict):
+        raise _unprocessable("describe: expected a YAML mapping (see tests/data/demogen/*.yaml)")
+    return desc
+
+
+def _summary(source) -> dict:
+    ends = [int(e) for e in source.episode_ends]
+    return {"episodes": source.num_episodes, "frames": ends[-1], "points_per_frame": source.num_points,
+            "channels": source.channels, "episode_lengths": [b - a for a, b in zip([0, *ends[:-1]], ends, strict=True)],
+            "has_joint_pos": source.has_joint_pos, "has_point_label": source.has_point_label,
+            "attrs": source.attrs.to_dict()}
+
+
+def _ingest(state: AppState, owner: str, upload: UploadFile, describe: bytes | None) -> DatasetRecord:
+    s = state.settings
+    scratch = s.data_dir / "tmp"
+    scratch.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=scratch, prefix="upload-") as tmp:
+        tmp = Path(tmp)
+        size = _copy_limited(upload.file, tmp / "upload.zip", s.max_upload_bytes)
+        try:
+            root = extract_zarr_zip(tmp / "upload.zip", tmp / "x", max_unzipped_bytes=s.max_unzipped_bytes,
+                                    max_entries=s.max_zip_entries)
+            source = open_dataset(root, _description(describe))
+        except (UploadError, DatasetError) as e:
+            raise _unprocessable(str(e)) from None
+        summary = _summary(source)
+        shutil.rmtree(tmp / "x", ignore_errors=True)
+        dataset_id = new_id()
+        state.store.put_file(keys.dataset_zip(dataset_id), tmp / "upload.zip")
+        if describe is not None:
+            state.store.put_stream(keys.dataset_describe(dataset_id), io.BytesIO(describe))
+    name = PurePath((upload.filename or "dataset.zip").replace("\\", "/")).name[:255] or "dataset.zip"
+    return state.records.create_dataset(owner, name, keys.dataset_zip(dataset_id), size, summary,
+                                        dataset_id=dataset_id)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=DatasetPublic,
+             responses={413: {"description": "upload over the size limit"},
+                        422: {"description": "not a zip, unsafe zip, or not a valid dataset (names the key)"}})
+async def upload_dataset(
+    state: StateDep, owner: OwnerDep,
+    file: Annotated[UploadFile, File(description="a zip of a .zarr directory (contract v1, or described)")],
+    describe: Annotated[UploadFile | None, File(description="the YAML `dockanywhere augment --describe` takes")] = None,
+) -> DatasetPublic:
+    """Upload a source dataset; it is validated before it is stored."""
+    desc = await describe.read(1 << 20) if describe is not None else None
+    rec = await run_in_threadpool(_ingest, state, owner, file, desc)
+    try:
+        state.dispatcher.send(TASK_INSPECT, rec.id)
+    except Exception as e:  # the record stands; inspection waits for the broker
+        log.warning("dataset %s: could not queue inspection: %s", rec.id, e)
+    return to_public(rec)
+
+
+@router.get("", response_model=DatasetList)
+def list_datasets(state: StateDep, owner: OwnerDep, limit: Annotated[int, Query(ge=1, le=100)] = 50,
+                  offset: Annotated[int, Query(ge=0)] = 0) -> DatasetList:
+    items, total = state.records.list_datasets(owner, limit=limit, offset=offset)
+    return DatasetList(items=[to_public(r) for r in items], total=total, limit=limit, offset=offset)
+
+
+@router.get("/{dataset_id}", response_model=DatasetPublic, responses={404: {"description": "no such dataset"}})
+def get_dataset(dataset_id: str, state: StateDep, owner: OwnerDep) -> DatasetPublic:
+    """What ``dockanywhere inspect`` shows; ``inspect`` fills in once a worker has parsed it."""
+    rec = state.records.get_dataset(owner, dataset_id)
+    if rec is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"dataset {dataset_id} not found")
+    return to_public(rec)

@@ -1,0 +1,157 @@
+"""``/v1/jobs``: queue augment jobs, follow them, cancel them, download their artifacts."""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Query, status
+from fastapi.responses import RedirectResponse, StreamingResponse
+
+from ... import keys
+from ...queue import TASK_AUGMENT_START
+from ...records import JobRecord
+from ...schemas.jobs import (
+    ArtifactList,
+    ArtifactPublic,
+    AugmentJobCreate,
+    EvaluateJobCreate,
+    JobAccepted,
+    JobList,
+    JobPublic,
+    JobState,
+    TrainJobCreate,
+)
+from ..deps import AppState, OwnerDep, StateDep
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+STREAM_CHUNK = 1 << 20
+NOT_FOUND = {404: {"description": "no such job (or another token's)"}}
+
+
+def to_public(job: JobRecord) -> JobPublic:
+    return JobPublic(id=job.id, kind=job.kind, state=job.state, progress=job.progress, stage=job.stage,
+                     error=job.error, created_at=job.created_at, started_at=job.started_at,
+                     finished_at=job.finished_at, params=job.params, result=job.result)
+
+
+def _job(state: AppState, owner: str, job_id: str) -> JobRecord:
+    job = state.records.get_job(owner, job_id)
+    if job is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"job {job_id} not found")
+    return job
+
+
+def enqueue(state: AppState, job: JobRecord) -> None:
+    """Send the job's first task; a broker outage leaves it queued for redelivery at start-up."""
+    try:
+        state.dispatcher.send(TASK_AUGMENT_START, job.id)
+    except Exception as e:
+        log.warning("job %s: broker unreachable, it stays queued for redelivery: %s", job.id, e)
+        return
+    state.records.mark_enqueued(job.id)
+
+
+@router.post("/augment", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
+             responses={404: {"description": "no such dataset"}, 422: {"description": "invalid request"}})
+def create_augment_job(body: AugmentJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
+    """Augment a dataset to explicit or sampled docks; poll ``GET /v1/jobs/{id}``."""
+    ds = state.records.get_dataset(owner, body.dataset_id)
+    if ds is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"dataset {body.dataset_id} not found")
+    n = ds.summary["episodes"]
+    bad = [e for e in body.episodes or [] if e >= n]
+    if bad:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"episodes: {bad[0]} is out of range "
+                                                                   f"(the dataset has {n} episodes)")
+    parts = len(body.episodes) if body.episodes else n
+    job = state.records.create_job(owner, "augment", {"dataset_id": ds.id, "request": body.core_request()},
+                                   parts_total=parts)
+    enqueue(state, job)
+    return JobAccepted(id=job.id, state=job.state)
+
+
+_NOT_YET = {501: {"description": "this job kind is not available yet"}}
+
+
+@router.post("/train", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted, responses=_NOT_YET)
+def create_train_job(body: TrainJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
+    """Train DP3 on a dataset (queue ``train``). Not available in this version: 501."""
+    if state.records.get_dataset(owner, body.dataset_id) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"dataset {body.dataset_id} not found")
+    raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, "training jobs are not available in this version yet "
+                                                         "(DP3 training arrives with issue 5)")
+
+
+@router.post("/evaluate", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted, responses=_NOT_YET)
+def create_evaluate_job(body: EvaluateJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
+    """Evaluate a checkpoint in ManiSkill (queue ``sim``). Not available in this version: 501."""
+    raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, "evaluation jobs are not available in this version yet "
+                                                         "(ManiSkill evaluation arrives with issue 4)")
+
+
+@router.get("", response_model=JobList)
+def list_jobs(state: StateDep, owner: OwnerDep, job_state: Annotated[JobState | None, Query(alias="state")] = None,
+              limit: Annotated[int, Query(ge=1, le=100)] = 50, offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
+    """The caller's jobs, newest first."""
+    items, total = state.records.list_jobs(owner, state=job_state, limit=limit, offset=offset)
+    return JobList(items=[to_public(j) for j in items], total=total, limit=limit, offset=offset)
+
+
+@router.get("/{job_id}", response_model=JobPublic, responses=NOT_FOUND)
+def get_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
+    return to_public(_job(state, owner, job_id))
+
+
+@router.delete("/{job_id}", response_model=JobPublic,
+               responses=NOT_FOUND | {409: {"description": "the job has already finished"}})
+def cancel_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
+    """Cancel a queued or running job; its workers stop at their next progress report."""
+    job = _job(state, owner, job_id)
+    after = state.records.cancel(owner, job_id)
+    if after is None or after.state != "cancelled":
+        raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} has already {job.state}")
+    return to_public(after)
+
+
+def _artifact_names(state: AppState, job: JobRecord) -> list[str]:
+    if job.state != "succeeded":
+        return []
+    prefix = keys.artifacts_prefix(job.id)
+    return [k[len(prefix):] for k in state.store.list(prefix)]
+
+
+@router.get("/{job_id}/artifacts", response_model=ArtifactList, responses=NOT_FOUND)
+def list_artifacts(job_id: str, state: StateDep, owner: OwnerDep) -> ArtifactList:
+    """The job's artifacts (empty until it succeeded)."""
+    job = _job(state, owner, job_id)
+    items = [ArtifactPublic(name=n, size_bytes=state.store.size(keys.artifact(job.id, n)),
+                            media_type=keys.MEDIA_TYPES.get(n, "application/octet-stream"),
+                            href=f"/v1/jobs/{job.id}/artifacts/{n}") for n in _artifact_names(state, job)]
+    return ArtifactList(items=items)
+
+
+@router.get("/{job_id}/artifacts/{name}", responses=NOT_FOUND | {
+    200: {"content": {"application/octet-stream": {}}, "description": "the artifact, streamed"},
+    307: {"description": "redirect to a presigned URL (S3 stores)"}})
+def get_artifact(job_id: str, name: str, state: StateDep, owner: OwnerDep):
+    """Download an artifact: streamed with Content-Length, or a presigned-URL redirect on S3."""
+    job = _job(state, owner, job_id)
+    if name not in _artifact_names(state, job):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"job {job_id} has no artifact {name!r}")
+    key = keys.artifact(job.id, name)
+    url = state.store.presigned_url(key, state.settings.presign_expiry_s, filename=name)
+    if url is not None:
+        return RedirectResponse(url, status_code=status.HTTP_307_TEMPORARY_REDIRECT)
+    size = state.store.size(key)
+    stream = state.store.open_read(key)
+
+    def chunks():
+        with stream:
+            while chunk := stream.read(STREAM_CHUNK):
+                yield chunk
+
+    return StreamingResponse(chunks(), media_type=keys.MEDIA_TYPES.get(name, "application/octet-stream"),
+                             headers={"Content-Length": str(size),
+                                      "Content-Disposition": f'attachment; filename="{name}"'})

@@ -1,0 +1,367 @@
+"""Durable dataset and job records on sqlite (one machine) or PostgreSQL (several).
+
+Every state change is one UPDATE whose WHERE clause names the states it may leave, so an API process
+and any number of workers can race on the same job without a lost update: whoever commits first wins
+and the loser sees `False`. On sqlite, write transactions start with BEGIN IMMEDIATE (they take the
+write lock before reading), WAL lets readers go on meanwhile, and a busy timeout makes writers queue.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import fields
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Connection, Engine, create_engine, event, func, literal, select, text, update
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.engine import make_url
+from sqlalchemy.pool import StaticPool
+
+from .models import (
+    ACTIVE_STATES,
+    INSPECT_STATES,
+    JOB_KINDS,
+    JOB_STATES,
+    Base,
+    DatasetRow,
+    JobPartRow,
+    JobRow,
+    UTCDateTime,
+)
+from .schemas import DatasetRecord, JobRecord, new_id
+
+DATASETS = DatasetRow.__table__
+JOBS = JobRow.__table__
+PARTS = JobPartRow.__table__
+MAX_PAGE = 1000
+MAX_ERROR_CHARS = 4000
+MAX_STAGE_CHARS = 64
+_WRITE = "dockanywhere_write"
+# Serialises table creation when several processes start against one fresh PostgreSQL database.
+_CREATE_LOCK_KEY = 0x646F636B
+
+
+def normalise_database_url(url: str) -> str:
+    """Map `postgres://` and `postgresql://` onto the installed psycopg 3 driver; others unchanged."""
+    for plain in ("postgres://", "postgresql://"):
+        if url.startswith(plain):
+            return "postgresql+psycopg://" + url[len(plain) :]
+    return url
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+def _json(value: Any, what: str) -> Any:
+    # Fail here with a clear message rather than deep in a driver (PostgreSQL JSON has no NaN).
+    try:
+        json.dumps(value, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what} must be JSON-serialisable without NaN/inf: {exc}") from exc
+    return value
+
+
+def _page(limit: int, offset: int) -> None:
+    if not 1 <= limit <= MAX_PAGE:
+        raise ValueError(f"limit must be between 1 and {MAX_PAGE}, got {limit}")
+    if offset < 0:
+        raise ValueError(f"offset must be >= 0, got {offset}")
+
+
+def _sqlite_engine(url: str, busy_timeout_s: float, echo: bool) -> Engine:
+    database = make_url(url).database
+    in_memory = database in (None, "", ":memory:")
+    if not in_memory:
+        Path(database).parent.mkdir(parents=True, exist_ok=True)
+    engine = create_engine(
+        url,
+        echo=echo,
+        pool_pre_ping=True,
+        # One in-memory database must be one shared connection, or each checkout would see an empty one.
+        poolclass=StaticPool if in_memory else None,
+        connect_args={"check_same_thread": False, "timeout": busy_timeout_s},
+    )
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        dbapi_conn.isolation_level = None  # we emit BEGIN ourselves, see _on_begin
+        cursor = dbapi_conn.cursor()
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute("PRAGMA synchronous=NORMAL")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Connection) -> None:
+        # A deferred transaction that reads and then writes can fail at once with SQLITE_BUSY
+        # (the busy timeout does not apply to the lock upgrade); IMMEDIATE takes the lock up front.
+        mode = "IMMEDIATE" if conn.get_execution_options().get(_WRITE) else "DEFERRED"
+        conn.exec_driver_sql(f"BEGIN {mode}")
+
+    return engine
+
+
+class Records:
+    """Dataset and job records behind one SQLAlchemy engine; creates its tables if they are missing.
+
+    `url` is any SQLAlchemy URL for sqlite or PostgreSQL (`postgresql://` uses psycopg 3). All methods
+    are safe to call from several threads and processes at once; returned records are detached copies.
+    """
+
+    def __init__(self, url: str, *, busy_timeout_s: float = 30.0, echo: bool = False):
+        self.url = normalise_database_url(url)
+        backend = make_url(self.url).get_backend_name()
+        if backend == "sqlite":
+            self.engine = _sqlite_engine(self.url, busy_timeout_s, echo)
+        elif backend == "postgresql":
+            self.engine = create_engine(self.url, echo=echo, pool_pre_ping=True, connect_args={"connect_timeout": 5})
+        else:
+            raise ValueError(f"unsupported database {backend!r}: use sqlite or postgresql")
+        self.dialect = backend
+        self._create_tables()
+
+    def __repr__(self) -> str:
+        return f"Records({self.engine.url.render_as_string(hide_password=True)!r})"
+
+    @contextmanager
+    def _tx(self, write: bool = False) -> Iterator[Connection]:
+        with self.engine.connect() as conn:
+            conn.execution_options(**{_WRITE: write})
+            with conn.begin():
+                yield conn
+
+    def _create_tables(self) -> None:
+        with self._tx(write=True) as conn:
+            if self.dialect == "postgresql":
+                conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _CREATE_LOCK_KEY})
+            Base.metadata.create_all(conn)
+
+    def ping(self) -> None:
+        """Run `SELECT 1`; raises (sqlalchemy.exc.OperationalError) if the database is unreachable."""
+        with self.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+
+    def dispose(self) -> None:
+        """Close pooled connections (call before the process exits or forks)."""
+        self.engine.dispose()
+
+    # ----- datasets -----
+
+    def create_dataset(
+        self,
+        owner: str,
+        name: str,
+        storage_key: str,
+        size_bytes: int,
+        summary: dict[str, Any],
+        *,
+        dataset_id: str | None = None,
+        inspect: dict[str, Any] | None = None,
+        inspect_state: str = "pending",
+    ) -> DatasetRecord:
+        """Insert a dataset record (give `dataset_id` when the storage key was derived from it)."""
+        if not name or len(name) > 255:
+            raise ValueError("dataset name must be 1 to 255 characters")
+        if inspect_state not in INSPECT_STATES:
+            raise ValueError(f"inspect_state must be one of {', '.join(INSPECT_STATES)}, got {inspect_state!r}")
+        record = DatasetRecord(
+            id=dataset_id or new_id(), owner=owner, name=name, created_at=_now(), size_bytes=int(size_bytes),
+            storage_key=storage_key, summary=_json(summary, "summary"), inspect=_json(inspect, "inspect"),
+            inspect_state=inspect_state,
+        )
+        with self._tx(write=True) as conn:
+            conn.execute(DATASETS.insert().values(**_fields(record)))
+        return record
+
+    def get_dataset(self, owner: str, dataset_id: str) -> DatasetRecord | None:
+        """The dataset, or None when it does not exist or belongs to another owner."""
+        query = select(DATASETS).where(DATASETS.c.id == dataset_id, DATASETS.c.owner == owner)
+        with self._tx() as conn:
+            row = conn.execute(query).mappings().first()
+        return DatasetRecord(**row) if row else None
+
+    def list_datasets(self, owner: str, limit: int = 50, offset: int = 0) -> tuple[list[DatasetRecord], int]:
+        """The owner's datasets, newest first, and how many there are in all."""
+        _page(limit, offset)
+        where = DATASETS.c.owner == owner
+        query = (select(DATASETS).where(where).order_by(DATASETS.c.created_at.desc(), DATASETS.c.id.desc())
+                 .limit(limit).offset(offset))
+        with self._tx() as conn:
+            rows = conn.execute(query).mappings().all()
+            total = conn.execute(select(func.count()).select_from(DATASETS).where(where)).scalar_one()
+        return [DatasetRecord(**r) for r in rows], total
+
+    def set_dataset_inspect(self, dataset_id: str, inspect: dict[str, Any] | None, state: str) -> bool:
+        """Store the inspection result and its state; False if there is no such dataset."""
+        if state not in INSPECT_STATES:
+            raise ValueError(f"inspect state must be one of {', '.join(INSPECT_STATES)}, got {state!r}")
+        stmt = (update(DATASETS).where(DATASETS.c.id == dataset_id)
+                .values(inspect=_json(inspect, "inspect"), inspect_state=state))
+        with self._tx(write=True) as conn:
+            return conn.execute(stmt).rowcount == 1
+
+    def delete_dataset(self, owner: str, dataset_id: str) -> DatasetRecord | None:
+        """Delete the owner's dataset record and return it (its stored objects are the caller's to delete)."""
+        where = (DATASETS.c.id == dataset_id, DATASETS.c.owner == owner)
+        with self._tx(write=True) as conn:
+            row = conn.execute(select(DATASETS).where(*where)).mappings().first()
+            if row is not None:
+                conn.execute(DATASETS.delete().where(*where))
+        return DatasetRecord(**row) if row else None
+
+    # ----- jobs: creation and reading -----
+
+    def create_job(
+        self, owner: str, kind: str, params: dict[str, Any], parts_total: int = 1, *, job_id: str | None = None
+    ) -> JobRecord:
+        """Insert a queued job."""
+        if kind not in JOB_KINDS:
+            raise ValueError(f"job kind must be one of {', '.join(JOB_KINDS)}, got {kind!r}")
+        if parts_total < 1:
+            raise ValueError(f"parts_total must be >= 1, got {parts_total}")
+        record = JobRecord(
+            id=job_id or new_id(), owner=owner, kind=kind, state="queued", progress=0.0, stage="queued",
+            error=None, params=_json(params, "params"), result=None, created_at=_now(), started_at=None,
+            finished_at=None, enqueued_at=None, attempts=0, parts_total=parts_total, heartbeat_at=None,
+        )
+        with self._tx(write=True) as conn:
+            conn.execute(JOBS.insert().values(**_fields(record)))
+        return record
+
+    def get_job(self, owner: str, job_id: str) -> JobRecord | None:
+        """The job, or None when it does not exist or belongs to another owner."""
+        return self._one_job(JOBS.c.id == job_id, JOBS.c.owner == owner)
+
+    def get_job_any(self, job_id: str) -> JobRecord | None:
+        """The job whoever owns it (for workers, which act on behalf of every owner)."""
+        return self._one_job(JOBS.c.id == job_id)
+
+    def _one_job(self, *where: Any) -> JobRecord | None:
+        with self._tx() as conn:
+            row = conn.execute(select(JOBS).where(*where)).mappings().first()
+        return JobRecord(**row) if row else None
+
+    def list_jobs(
+        self, owner: str, state: str | None = None, limit: int = 50, offset: int = 0
+    ) -> tuple[list[JobRecord], int]:
+        """The owner's jobs (optionally in one state), newest first, and how many match in all."""
+        _page(limit, offset)
+        where = [JOBS.c.owner == owner]
+        if state is not None:
+            if state not in JOB_STATES:
+                raise ValueError(f"job state must be one of {', '.join(JOB_STATES)}, got {state!r}")
+            where.append(JOBS.c.state == state)
+        query = (select(JOBS).where(*where).order_by(JOBS.c.created_at.desc(), JOBS.c.id.desc())
+                 .limit(limit).offset(offset))
+        with self._tx() as conn:
+            rows = conn.execute(query).mappings().all()
+            total = conn.execute(select(func.count()).select_from(JOBS).where(*where)).scalar_one()
+        return [JobRecord(**r) for r in rows], total
+
+    # ----- jobs: guarded transitions -----
+
+    def _transition(self, job_id: str, from_states: tuple[str, ...], **values: Any) -> bool:
+        stmt = update(JOBS).where(JOBS.c.id == job_id, JOBS.c.state.in_(from_states)).values(**values)
+        with self._tx(write=True) as conn:
+            return conn.execute(stmt).rowcount == 1
+
+    def mark_running(self, job_id: str) -> bool:
+        """queued/running -> running: count an attempt, set started_at the first time. False otherwise."""
+        now = _now()
+        return self._transition(
+            job_id, ACTIVE_STATES, state="running", stage="starting", attempts=JOBS.c.attempts + 1, heartbeat_at=now,
+            started_at=func.coalesce(JOBS.c.started_at, literal(now, UTCDateTime())),
+        )
+
+    def update_progress(self, job_id: str, progress: float, stage: str) -> bool:
+        """Record progress (clamped to [0, 1]) while the job is active; False means stop: cancelled or over."""
+        if math.isnan(progress):
+            raise ValueError("progress must be a number, got NaN")
+        return self._transition(
+            job_id, ACTIVE_STATES, progress=min(max(float(progress), 0.0), 1.0),
+            stage=stage[:MAX_STAGE_CHARS], heartbeat_at=_now(),
+        )
+
+    def heartbeat(self, job_id: str) -> bool:
+        """Note that a worker is still on the job; False if the job is no longer active."""
+        return self._transition(job_id, ACTIVE_STATES, heartbeat_at=_now())
+
+    def mark_succeeded(self, job_id: str, result: dict[str, Any]) -> bool:
+        """Active -> succeeded with its result; False if it was cancelled or had already finished."""
+        now = _now()
+        return self._transition(
+            job_id, ACTIVE_STATES, state="succeeded", progress=1.0, stage="done", error=None,
+            result=_json(result, "result"), finished_at=now, heartbeat_at=now,
+        )
+
+    def mark_failed(self, job_id: str, error: str) -> bool:
+        """Active -> failed with a (truncated) error message; False if it had already finished."""
+        now = _now()
+        return self._transition(
+            job_id, ACTIVE_STATES, state="failed", error=error[:MAX_ERROR_CHARS], finished_at=now, heartbeat_at=now,
+        )
+
+    def cancel(self, owner: str, job_id: str) -> JobRecord | None:
+        """Cancel the owner's active job; return the job as it is now (terminal jobs stay unchanged).
+
+        None when the job does not exist or belongs to another owner.
+        """
+        mine = (JOBS.c.id == job_id, JOBS.c.owner == owner)
+        stmt = update(JOBS).where(*mine, JOBS.c.state.in_(ACTIVE_STATES)).values(state="cancelled", finished_at=_now())
+        with self._tx(write=True) as conn:
+            conn.execute(stmt)
+            row = conn.execute(select(JOBS).where(*mine)).mappings().first()
+        return JobRecord(**row) if row else None
+
+    def mark_enqueued(self, job_id: str) -> bool:
+        """Stamp the time the job was (re)sent to the broker; False if it is no longer active."""
+        return self._transition(job_id, ACTIVE_STATES, enqueued_at=_now())
+
+    def jobs_to_redeliver(self, older_than_s: float, limit: int = MAX_PAGE) -> list[JobRecord]:
+        """Queued jobs last enqueued more than `older_than_s` ago, oldest first.
+
+        A queued job never stamped by `mark_enqueued` counts from its creation: the process that created
+        it may have died before reaching the broker.
+        """
+        cutoff = _now() - timedelta(seconds=older_than_s)
+        sent = func.coalesce(JOBS.c.enqueued_at, JOBS.c.created_at)
+        query = (select(JOBS).where(JOBS.c.state == "queued", sent < literal(cutoff, UTCDateTime()))
+                 .order_by(JOBS.c.created_at, JOBS.c.id).limit(limit))
+        with self._tx() as conn:
+            return [JobRecord(**r) for r in conn.execute(query).mappings().all()]
+
+    # ----- jobs: fan-in of parts -----
+
+    def complete_part(self, job_id: str, part: int) -> int:
+        """Record part `part` (0-based) of the job as done, idempotently; return how many distinct parts are.
+
+        The job row is locked first, so of two workers finishing the last two parts at once exactly one
+        sees the full count (a re-delivered part completing again also sees it: fan-in must be idempotent).
+        """
+        with self._tx(write=True) as conn:
+            total = conn.execute(select(JOBS.c.parts_total).where(JOBS.c.id == job_id).with_for_update()).scalar()
+            if total is None:
+                raise LookupError(f"no job {job_id!r}")
+            if not 0 <= part < total:
+                raise ValueError(f"part must be in [0, {total}), got {part}")
+            insert = pg_insert(PARTS) if self.dialect == "postgresql" else sqlite_insert(PARTS)
+            conn.execute(insert.values(job_id=job_id, part=part, finished_at=_now()).on_conflict_do_nothing())
+            count = select(func.count()).select_from(PARTS).where(PARTS.c.job_id == job_id)
+            return int(conn.execute(count).scalar_one())
+
+    def parts_done(self, job_id: str) -> set[int]:
+        """The parts of the job recorded as done."""
+        with self._tx() as conn:
+            return set(conn.execute(select(PARTS.c.part).where(PARTS.c.job_id == job_id)).scalars())
+
+
+def _fields(record: DatasetRecord | JobRecord) -> dict[str, Any]:
+    return {f.name: getattr(record, f.name) for f in fields(record)}

@@ -1,0 +1,138 @@
+"""Job resource schemas. Field names and defaults mirror ``core.request``."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+JobKind = Literal["augment", "train", "evaluate"]
+
+# Strict: "0.1" (a string) is refused rather than coerced; NaN and inf are refused.
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+
+
+def _range(v: tuple[float, float], name: str) -> tuple[float, float]:
+    if v[0] > v[1]:
+        raise ValueError(f"{name}: lo {v[0]} is above hi {v[1]}")
+    return v
+
+
+class SampleSpec(BaseModel):
+    """Sample ``count`` feasible docks per source episode around the target object."""
+
+    model_config = ConfigDict(extra="forbid")
+    count: Annotated[int, Field(strict=True, ge=1, le=1000)]
+    distance_ratio: tuple[Number, Number] = (0.85, 1.15)
+    bearing_deg: tuple[Number, Number] = (-20.0, 20.0)
+    yaw_deg: tuple[Number, Number] = (-15.0, 15.0)
+    budget: Annotated[int, Field(strict=True, ge=1, le=100_000)] | None = None
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SampleSpec:
+        _range(self.distance_ratio, "distance_ratio")
+        _range(self.bearing_deg, "bearing_deg")
+        _range(self.yaw_deg, "yaw_deg")
+        if self.distance_ratio[0] <= 0:
+            raise ValueError("distance_ratio: must be positive")
+        return self
+
+
+class AugmentOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    threshold: Annotated[float, Field(strict=True, gt=0, lt=2, allow_inf_nan=False)] = 0.1
+    anchor: Literal["contact", "object"] = "contact"
+    fine_motion: bool = True
+    boundaries: list[Annotated[int, Field(strict=True, ge=0)]] | None = None
+    scale_frames: bool = False
+    planner: Literal["RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar"] = "RRTConnect"
+
+
+class AugmentJobCreate(BaseModel):
+    """``docks`` (explicit world docks ``[x m, y m, yaw rad]``) or ``sample``, not both."""
+
+    model_config = ConfigDict(extra="forbid")
+    dataset_id: Annotated[str, Field(min_length=1, max_length=64)]
+    docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=1000)] | None = None
+    sample: SampleSpec | None = None
+    seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] = 0
+    episodes: list[Annotated[int, Field(strict=True, ge=0)]] | None = None
+    options: AugmentOptions = Field(default_factory=AugmentOptions)
+
+    @model_validator(mode="after")
+    def _one_of(self) -> AugmentJobCreate:
+        if (self.docks is None) == (self.sample is None):
+            raise ValueError("give either 'docks' (a list of [x, y, yaw]) or 'sample' ({count, ...}), not both")
+        if self.docks and any(not math.isfinite(v) for d in self.docks for v in d):
+            raise ValueError("docks: values must be finite")
+        return self
+
+    def core_request(self) -> dict[str, Any]:
+        """The ``core.request`` dict a worker turns into its AugmentConfig."""
+        body = self.model_dump(mode="json", exclude={"dataset_id"})
+        if self.docks is None:
+            body.pop("docks")
+        else:
+            body.pop("sample")
+        return body
+
+
+class TrainJobCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    dataset_id: Annotated[str, Field(min_length=1, max_length=64)]
+    preset: Literal["dp3", "simple_dp3"] = "simple_dp3"
+    epochs: Annotated[int, Field(strict=True, ge=1, le=100_000)] = 100
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+
+
+class EvaluateJobCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    checkpoint_job_id: Annotated[str, Field(min_length=1, max_length=64)]
+    task: str = "PickCube-v1"
+    docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=100)]
+    episodes: Annotated[int, Field(strict=True, ge=1, le=1000)] = 10
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+
+
+class JobAccepted(BaseModel):
+    id: str
+    state: JobState
+
+
+class JobPublic(BaseModel):
+    id: str
+    kind: JobKind
+    state: JobState
+    progress: float = Field(ge=0, le=1)
+    stage: str
+    error: str | None
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    params: dict[str, Any]
+    result: dict[str, Any] | None
+
+
+class JobList(BaseModel):
+    items: list[JobPublic]
+    total: int
+    limit: int
+    offset: int
+
+
+class ArtifactPublic(BaseModel):
+    name: str
+    size_bytes: int
+    media_type: str
+    href: str = Field(description="download path on this API (redirects to a presigned URL on S3)")
+
+
+class ArtifactList(BaseModel):
+    items: list[ArtifactPublic]
+
+
+class ErrorPublic(BaseModel):
+    detail: str

@@ -1,0 +1,159 @@
+"""Service configuration, read from `DOCKANYWHERE_*` environment variables.
+
+One `Settings` object describes a deployment: where artifacts live (a local folder or an S3 bucket),
+where the job/dataset records live (sqlite by default, PostgreSQL in a multi-machine setup), the broker,
+and the limits that protect the service from oversized or hostile uploads.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any
+from urllib.parse import urlsplit
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+MiB = 1 << 20
+GiB = 1 << 30
+
+# S3 refuses parts under 5 MiB (except the last one) and over 5 GiB.
+S3_MIN_PART_BYTES = 5 * MiB
+S3_MAX_PART_BYTES = 5 * GiB
+# SigV4 presigned URLs are valid for at most 7 days.
+MAX_PRESIGN_EXPIRY_S = 7 * 24 * 3600
+
+STORAGE_SCHEMES = ("file", "s3")
+DATABASE_SCHEMES = ("sqlite", "postgresql", "postgres")
+BROKER_SCHEMES = ("redis", "rediss", "sentinel", "memory")
+
+_POSITIVE_FIELDS = (
+    "max_upload_bytes",
+    "max_unzipped_bytes",
+    "max_zip_entries",
+    "presign_expiry_s",
+    "s3_multipart_threshold_bytes",
+    "job_soft_time_limit_s",
+    "broker_visibility_timeout_s",
+)
+
+
+def _scheme(url: str) -> str:
+    # "postgresql+psycopg" -> "postgresql": the driver suffix does not change what kind of server it is.
+    return urlsplit(url).scheme.split("+", 1)[0].lower()
+
+
+class Settings(BaseSettings):
+    """All deployment settings; every field maps to `DOCKANYWHERE_<FIELD>` in the environment.
+
+    `api_tokens` is given comma-separated (`DOCKANYWHERE_API_TOKENS=a,b`); an empty list means no request
+    can authenticate. `storage_url` and `database_url` default to paths under `data_dir` (see
+    `resolved_storage_url()` / `resolved_database_url()`), which is the one-machine set-up.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="DOCKANYWHERE_", extra="ignore", validate_default=True)
+
+    api_tokens: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    redis_url: str | None = None
+    storage_url: str | None = None
+    s3_endpoint_url: str | None = None
+    s3_region: str = "us-east-1"
+    database_url: str | None = None
+    data_dir: Path = Field(default_factory=lambda: Path.home() / ".dockanywhere")
+    max_upload_bytes: int = 2 * GiB
+    max_unzipped_bytes: int = 8 * GiB
+    max_zip_entries: int = 200_000
+    presign_expiry_s: int = 3600
+    s3_multipart_threshold_bytes: int = 8 * MiB
+    s3_multipart_chunk_bytes: int = 8 * MiB
+    job_soft_time_limit_s: int = 3600
+    broker_visibility_timeout_s: int = 3600
+
+    @field_validator("api_tokens", mode="before")
+    @classmethod
+    def _split_tokens(cls, value: Any) -> list[str]:
+        if value is None:
+            return []
+        items = value.split(",") if isinstance(value, str) else list(value)
+        tokens = [str(t).strip() for t in items]
+        return [t for t in tokens if t]
+
+    @field_validator(*_POSITIVE_FIELDS)
+    @classmethod
+    def _positive(cls, value: int) -> int:
+        if value <= 0:
+            raise ValueError(f"must be a positive integer, got {value}")
+        return value
+
+    @field_validator("presign_expiry_s")
+    @classmethod
+    def _presign_cap(cls, value: int) -> int:
+        if value > MAX_PRESIGN_EXPIRY_S:
+            raise ValueError(f"must be at most {MAX_PRESIGN_EXPIRY_S} s (7 days, the S3 limit), got {value}")
+        return value
+
+    @field_validator("s3_multipart_chunk_bytes")
+    @classmethod
+    def _chunk_range(cls, value: int) -> int:
+        if not S3_MIN_PART_BYTES <= value <= S3_MAX_PART_BYTES:
+            raise ValueError(f"must be between 5 MiB and 5 GiB (S3 part size limits), got {value}")
+        return value
+
+    @field_validator("data_dir")
+    @classmethod
+    def _absolute_dir(cls, value: Path) -> Path:
+        # file:// URLs and sqlite paths derived from it need an absolute path.
+        return value.expanduser().absolute()
+
+    @field_validator("storage_url")
+    @classmethod
+    def _storage_scheme(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        parts = urlsplit(value)
+        if parts.scheme not in STORAGE_SCHEMES:
+            raise ValueError(f"scheme must be file:// or s3://, got {value!r}")
+        if parts.scheme == "s3" and not parts.netloc:
+            raise ValueError(f"s3 URL needs a bucket (s3://bucket/prefix), got {value!r}")
+        if parts.scheme == "file" and not parts.path.startswith("/"):
+            raise ValueError(f"file URL needs an absolute path (file:///abs/dir), got {value!r}")
+        return value
+
+    @field_validator("database_url")
+    @classmethod
+    def _database_scheme(cls, value: str | None) -> str | None:
+        if value is not None and _scheme(value) not in DATABASE_SCHEMES:
+            raise ValueError(f"scheme must be sqlite or postgresql, got {value!r}")
+        return value
+
+    @field_validator("redis_url")
+    @classmethod
+    def _broker_scheme(cls, value: str | None) -> str | None:
+        if value is not None and _scheme(value) not in BROKER_SCHEMES:
+            raise ValueError(f"scheme must be one of {', '.join(BROKER_SCHEMES)}, got {value!r}")
+        return value
+
+    @field_validator("s3_endpoint_url")
+    @classmethod
+    def _endpoint_scheme(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        parts = urlsplit(value)
+        if parts.scheme not in ("http", "https") or not parts.netloc:
+            raise ValueError(f"must be an http:// or https:// URL, got {value!r}")
+        return value
+
+    def resolved_storage_url(self) -> str:
+        """The object store URL: `storage_url`, or `file://{data_dir}/store` when unset."""
+        return self.storage_url or (self.data_dir / "store").as_uri()
+
+    def resolved_database_url(self) -> str:
+        """The SQLAlchemy database URL: `database_url`, or sqlite at `{data_dir}/dockanywhere.db` when unset."""
+        return self.database_url or f"sqlite:///{self.data_dir / 'dockanywhere.db'}"
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings, read from the environment once (`get_settings.cache_clear()` re-reads)."""
+    return Settings()

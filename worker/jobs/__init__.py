@@ -1,0 +1,1 @@
+"""What each task does, as plain functions of (context, ids): the tasks module only wraps them."""

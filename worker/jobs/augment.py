@@ -1,0 +1,148 @@
+"""An augment job in three steps: start (fan out), one part per source episode, assemble.
+
+start: queue one part per selected source episode (no waiting on subtasks).
+part: augment that episode (``cfg.episodes = (i,)``), upload the part dataset
+and its report; the part that completes the set queues assemble.
+assemble: merge the parts in order (``core.merge``: equal to one whole run),
+draw the dock map, upload ``dataset.zarr.zip``, ``dock_map.png`` and, last,
+``report.json``; mark the job succeeded.
+
+Every step is idempotent: outputs go to fixed keys, whole or not at all
+(``ObjectStore`` writes are atomic), and a step whose output exists only
+re-announces it. A redelivered message therefore rewrites nothing new.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from dockanywhere.core.dataset import open_dataset
+from dockanywhere.core.merge import merge_parts
+from dockanywhere.core.pipeline import augment
+from dockanywhere.core.request import augment_config_from_request
+from dockanywhere.core.viz.dock_map import plot_dock_map
+from dockanywhere.service import keys
+from dockanywhere.service.queue import TASK_AUGMENT_ASSEMBLE, TASK_AUGMENT_PART
+from dockanywhere.service.uploads import extract_zarr_zip, zip_directory
+
+from ..context import JobCancelled, WorkerContext
+
+PROGRESS_EVERY_S = 0.5
+ASSEMBLE_SHARE = 0.05  # of the progress bar
+
+
+def _active_job(ctx: WorkerContext, job_id: str):
+    job = ctx.records.get_job_any(job_id)
+    if job is None:
+        raise JobCancelled(f"job {job_id} does not exist")
+    if job.is_terminal:
+        raise JobCancelled(f"job {job_id} is {job.state}")
+    return job
+
+
+def _episodes(job) -> list[int]:
+    """Source episodes of the job in order; part i works on the i-th."""
+    chosen = job.params.get("episodes")
+    return list(chosen) if chosen else list(range(job.parts_total))
+
+
+def start(ctx: WorkerContext, job_id: str, send) -> int:
+    """Mark the job running and queue its parts that are not done yet; returns how many were queued."""
+    job = _active_job(ctx, job_id)
+    if not ctx.records.mark_running(job_id):
+        raise JobCancelled(f"job {job_id} is no longer active")
+    done = ctx.records.parts_done(job_id)
+    todo = [p for p in range(job.parts_total) if p not in done]
+    ctx.records.update_progress(job_id, len(done) / job.parts_total * (1 - ASSEMBLE_SHARE), "augment")
+    for p in todo:
+        send(TASK_AUGMENT_PART, job_id, p)
+    if not todo:
+        send(TASK_AUGMENT_ASSEMBLE, job_id)
+    return len(todo)
+
+
+class _Progress:
+    """Turns the core's per-part progress into the job's, throttled; raises when the job stops."""
+
+    def __init__(self, ctx: WorkerContext, job, part: int) -> None:
+        self.ctx, self.job, self.part = ctx, job, part
+        self.done = len(ctx.records.parts_done(job.id))
+        self.last = 0.0
+
+    def __call__(self, fraction: float, stage: str) -> None:
+        now = time.monotonic()
+        if now - self.last < PROGRESS_EVERY_S and fraction < 1.0:
+            return
+        self.last = now
+        overall = (self.done + fraction) / self.job.parts_total * (1 - ASSEMBLE_SHARE)
+        if not self.ctx.records.update_progress(self.job.id, overall, f"{stage} part {self.part + 1}"
+                                                f"/{self.job.parts_total}"):
+            raise JobCancelled(f"job {self.job.id} stopped")
+
+
+def run_part(ctx: WorkerContext, job_id: str, part: int, send) -> bool:
+    """Augment one source episode; returns True when this part was computed (False: already there)."""
+    job = _active_job(ctx, job_id)
+    computed = False
+    if not ctx.store.exists(keys.part_report(job_id, part)):
+        src_path, desc = ctx.source_dataset(job.params["dataset_id"])
+        source = open_dataset(src_path, desc)
+        request = dict(job.params["request"]) | {"episodes": [_episodes(job)[part]]}
+        cfg = augment_config_from_request(request)
+        with ctx.scratch() as tmp:
+            out = Path(tmp) / "part.zarr"
+            report = augment(source, out, cfg, progress=False, allow_empty=True, on_progress=_Progress(ctx, job, part))
+            if report["output"] is not None:
+                zip_directory(out, Path(tmp) / "part.zip")
+                ctx.store.put_file(keys.part_dataset(job_id, part), Path(tmp) / "part.zip")
+            (Path(tmp) / "report.json").write_text(json.dumps(report))
+            ctx.store.put_file(keys.part_report(job_id, part), Path(tmp) / "report.json")
+        computed = True
+    if ctx.records.complete_part(job_id, part) >= job.parts_total:
+        send(TASK_AUGMENT_ASSEMBLE, job_id)
+    return computed
+
+
+def _read_json(ctx: WorkerContext, key: str) -> dict:
+    with ctx.store.open_read(key) as f:
+        return json.loads(f.read())
+
+
+def _result(report: dict) -> dict:
+    return {"episodes": len(report["episodes"]),
+            "frames": report["episodes"][-1]["frames"][1] if report["episodes"] else 0,
+            "rejected": sum(1 for r in report["rejected"] if r["reason"] != "budget"),
+            "artifacts": list(keys.AUGMENT_ARTIFACTS)}
+
+
+def assemble(ctx: WorkerContext, job_id: str) -> dict:
+    """Merge the parts and publish the artifacts; returns the job's result."""
+    job = _active_job(ctx, job_id)
+    report_key = keys.artifact(job_id, keys.ARTIFACT_REPORT)
+    if not ctx.store.exists(report_key):
+        ctx.records.update_progress(job_id, 1 - ASSEMBLE_SHARE, "assemble")
+        with ctx.scratch() as tmp:
+            tmp = Path(tmp)
+            parts = []
+            for p in range(job.parts_total):
+                report = _read_json(ctx, keys.part_report(job_id, p))
+                path = None
+                if report["output"] is not None:
+                    ctx.store.download_file(keys.part_dataset(job_id, p), tmp / f"{p}.zip")
+                    path = extract_zarr_zip(tmp / f"{p}.zip", tmp / f"p{p}", max_entries=ctx.settings.max_zip_entries,
+                                            max_unzipped_bytes=ctx.settings.max_unzipped_bytes)
+                parts.append((path, report))
+            merged = merge_parts(parts, tmp / "dataset.zarr")
+            merged["output"] = keys.ARTIFACT_DATASET
+            zip_directory(tmp / "dataset.zarr", tmp / keys.ARTIFACT_DATASET)
+            plot_dock_map(merged, tmp / keys.ARTIFACT_DOCK_MAP)
+            (tmp / keys.ARTIFACT_REPORT).write_text(json.dumps(merged, indent=1))
+            for name in keys.AUGMENT_ARTIFACTS:  # report.json last: it marks the set complete
+                ctx.store.put_file(keys.artifact(job_id, name), tmp / name)
+        ctx.store.delete_prefix(f"jobs/{job_id}/parts/")
+    report = _read_json(ctx, report_key)
+    result = _result(report)
+    ctx.records.mark_succeeded(job_id, result)
+    return result

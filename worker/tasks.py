@@ -1,0 +1,94 @@
+"""Thin Celery tasks: ids in, one step of ``worker.jobs`` out.
+
+Errors are sorted once, in :func:`_run_step`:
+- a transient storage error is retried with backoff (the only retry);
+- a cancelled or already finished job ends the task quietly;
+- a user error (bad data, impossible request) fails the job with its one-line message;
+- anything else fails the job as an internal error and is re-raised for the logs.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from celery.exceptions import SoftTimeLimitExceeded
+from dockanywhere.core.dataset import DatasetError
+from dockanywhere.core.pipeline import AugmentError
+from dockanywhere.service.queue import (
+    ROUTES,
+    TASK_AUGMENT_ASSEMBLE,
+    TASK_AUGMENT_PART,
+    TASK_AUGMENT_START,
+    TASK_INSPECT,
+)
+from dockanywhere.service.storage import TransientStorageError
+from dockanywhere.service.uploads import UploadError
+
+from .app import app
+from .context import JobCancelled, get_context
+from .jobs import augment as augment_job
+from .jobs import inspect as inspect_job
+
+log = logging.getLogger(__name__)
+MAX_RETRIES = 8
+USER_ERRORS = (AugmentError, DatasetError, UploadError, ValueError)
+
+
+def _send(task: str, *args: Any) -> None:
+    app.send_task(task, args=list(args), queue=ROUTES[task])
+
+
+def _backoff(retries: int) -> float:
+    return min(2.0 ** retries, 30.0)
+
+
+def _run_step(task, job_id: str, step: Callable[[], Any]) -> Any:
+    ctx = get_context()
+    try:
+        return step()
+    except JobCancelled as e:
+        log.info("job %s: %s", job_id, e)
+    except TransientStorageError as e:
+        if task.request.retries >= MAX_RETRIES:
+            ctx.records.mark_failed(job_id, f"storage unavailable after {MAX_RETRIES} retries: {e}")
+            return None
+        ctx.records.update_progress(job_id, ctx.records.get_job_any(job_id).progress,
+                                    f"waiting for storage (retry {task.request.retries + 1})")
+        raise task.retry(countdown=_backoff(task.request.retries), exc=e) from None
+    except SoftTimeLimitExceeded:
+        ctx.records.mark_failed(job_id, f"time limit of {task.soft_time_limit or app.conf.task_soft_time_limit} s "
+                                        "reached")
+    except USER_ERRORS as e:
+        ctx.records.mark_failed(job_id, str(e).splitlines()[0] if str(e) else type(e).__name__)
+    except Exception as e:
+        ctx.records.mark_failed(job_id, f"internal error: {type(e).__name__}: {e}")
+        raise
+    return None
+
+
+@app.task(name=TASK_AUGMENT_START, bind=True, max_retries=MAX_RETRIES)
+def augment_start(self, job_id: str) -> Any:
+    return _run_step(self, job_id, lambda: augment_job.start(get_context(), job_id, _send))
+
+
+@app.task(name=TASK_AUGMENT_PART, bind=True, max_retries=MAX_RETRIES)
+def augment_part(self, job_id: str, part: int) -> Any:
+    return _run_step(self, job_id, lambda: augment_job.run_part(get_context(), job_id, part, _send))
+
+
+@app.task(name=TASK_AUGMENT_ASSEMBLE, bind=True, max_retries=MAX_RETRIES)
+def augment_assemble(self, job_id: str) -> Any:
+    return _run_step(self, job_id, lambda: augment_job.assemble(get_context(), job_id))
+
+
+@app.task(name=TASK_INSPECT, bind=True, max_retries=MAX_RETRIES)
+def inspect_dataset(self, dataset_id: str) -> None:
+    ctx = get_context()
+    try:
+        inspect_job.inspect(ctx, dataset_id)
+    except TransientStorageError as e:
+        raise self.retry(countdown=_backoff(self.request.retries), exc=e) from None
+    except USER_ERRORS as e:
+        ctx.records.set_dataset_inspect(dataset_id, {"error": str(e).splitlines()[0]}, "failed")
