@@ -1,0 +1,101 @@
+"""Issue 3's end-to-end check over real HTTP: Redis broker, a worker process, S3 (moto) and PostgreSQL."""
+
+from __future__ import annotations
+
+import uuid
+import zipfile
+from pathlib import Path
+
+import httpx
+import numpy as np
+import zarr
+from conftest import MUG, OTHER_TOKEN, SPECS, upload, wait_job, wait_until, zip_dataset
+from dockanywhere.core.cli import main as cli_main
+
+
+def arrays(path: Path) -> dict[str, np.ndarray]:
+    root = zarr.open(str(path), "r")
+    return {f"{g}/{k}": root[g][k][:] for g in ("data", "meta") for k in root[g].array_keys()}
+
+
+def cli_augment(tmp: Path, *args: str) -> Path:
+    out = tmp / "cli.zarr"
+    assert cli_main(["augment", str(MUG), "--describe", str(SPECS / "mug.yaml"), "--out", str(out),
+                     "--no-progress", *args]) == 0
+    return out
+
+
+def s3_env(moto_s3, pg_url: str | None = None) -> dict[str, str]:
+    env = {"DOCKANYWHERE_STORAGE_URL": f"s3://{moto_s3.bucket}/t-{uuid.uuid4().hex[:8]}",
+           "DOCKANYWHERE_S3_ENDPOINT_URL": moto_s3.endpoint_url}
+    if pg_url:
+        env["DOCKANYWHERE_DATABASE_URL"] = pg_url
+    return env
+
+
+def test_upload_augment_download_equals_cli(tmp_path, redis_server, moto_s3, pg_url, make_stack):
+    stack = make_stack(redis_server.url, **s3_env(moto_s3, pg_url))
+    stack.start_api()
+    stack.start_worker()
+    with stack.client() as c:
+        r = upload(c, zip_dataset(MUG, tmp_path / "mug.zip"))
+        assert r.status_code == 201, r.text
+        ds = r.json()
+        assert ds["summary"]["episodes"] == 3 and ds["summary"]["points_per_frame"] == 1024
+        r = c.post("/v1/jobs/augment", json={"dataset_id": ds["id"], "sample": {"count": 4}, "seed": 0})
+        assert r.status_code == 202, r.text
+        job_id = r.json()["id"]
+        job = wait_job(c, job_id)
+        assert job["state"] == "succeeded", (job, stack.log_tail())
+        assert job["progress"] == 1.0 and job["result"]["episodes"] == 12 and job["finished_at"]
+
+        names = {a["name"]: a for a in c.get(f"/v1/jobs/{job_id}/artifacts").json()["items"]}
+        assert set(names) == {"dataset.zarr.zip", "report.json", "dock_map.png"}
+        r = c.get(f"/v1/jobs/{job_id}/artifacts/dataset.zarr.zip")
+        assert r.status_code == 307  # S3: a presigned URL, fetched without our token
+        blob = httpx.get(r.headers["location"]).content
+        assert len(blob) == names["dataset.zarr.zip"]["size_bytes"]
+        (tmp_path / "got.zip").write_bytes(blob)
+        with zipfile.ZipFile(tmp_path / "got.zip") as z:
+            z.extractall(tmp_path / "got")
+        got = next(p for p in (tmp_path / "got").rglob(".zgroup")).parent
+        want = arrays(cli_augment(tmp_path, "--docks", "4", "--seed", "0"))
+        have = arrays(got)
+        assert want.keys() == have.keys()
+        for k in want:
+            np.testing.assert_array_equal(want[k], have[k], err_msg=k)
+
+        info = wait_until(lambda: (d := c.get(f"/v1/datasets/{ds['id']}").json())["inspect_state"] == "ready" and d,
+                          60, "the dataset's inspection")
+        assert [s["kind"] for s in info["inspect"]["parsed"][0]["segments"]] == ["motion", "skill", "motion", "skill"]
+        listed = c.get("/v1/jobs", params={"state": "succeeded"}).json()
+        assert [j["id"] for j in listed["items"]] == [job_id] and listed["total"] == 1
+
+    with stack.client(OTHER_TOKEN) as other:  # another token sees none of it
+        assert other.get(f"/v1/jobs/{job_id}").status_code == 404
+        assert other.get(f"/v1/datasets/{ds['id']}").status_code == 404
+        assert other.get(f"/v1/jobs/{job_id}/artifacts/report.json").status_code == 404
+        assert other.get("/v1/jobs").json()["total"] == 0
+    assert httpx.get(f"{stack.url}/v1/jobs/{job_id}").status_code == 401
+    assert httpx.get(f"{stack.url}/v1/jobs", headers={"Authorization": "Bearer nope"}).status_code == 401
+    assert httpx.get(f"{stack.url}/readyz").json()["status"] == "ready"
+
+
+def test_one_machine_default_streams_artifacts(tmp_path, make_stack):
+    """No Redis, no S3: the embedded broker and a local store; downloads stream with Content-Length."""
+    stack = make_stack(None)
+    stack.start_api()
+    stack.start_worker()
+    with stack.client() as c:
+        ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
+        body = {"dataset_id": ds["id"], "docks": [[0.03, 0.02, 0.05], [-0.02, 0.03, -0.05]], "seed": 1}
+        job = wait_job(c, c.post("/v1/jobs/augment", json=body).json()["id"])
+        assert job["state"] == "succeeded", (job, stack.log_tail())
+        r = c.get(f"/v1/jobs/{job['id']}/artifacts/report.json")
+        assert r.status_code == 200 and int(r.headers["content-length"]) == len(r.content)
+        report = r.json()
+        assert {tuple(e["dock"]) for e in report["episodes"]} <= {(0.03, 0.02, 0.05), (-0.02, 0.03, -0.05)}
+        png = c.get(f"/v1/jobs/{job['id']}/artifacts/dock_map.png")
+        assert png.content[:8] == b"\x89PNG\r\n\x1a\n"
+    want = arrays(cli_augment(tmp_path, "--dock=0.03,0.02,0.05", "--dock=-0.02,0.03,-0.05", "--seed", "1"))
+    assert len(report["episodes"]) == len(np.asarray(want["meta/episode_ends"]))
