@@ -7,6 +7,7 @@ and the limits that protect the service from oversized or hostile uploads.
 
 from __future__ import annotations
 
+import json
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any
@@ -58,6 +59,9 @@ class Settings(BaseSettings):
     redis_url: str | None = None
     storage_url: str | None = None
     s3_endpoint_url: str | None = None
+    # Where clients outside the deployment reach the same S3 server (presigned URLs are signed for it),
+    # e.g. http://localhost:9000 when the API reaches it as http://s3:9000 inside a compose network.
+    s3_public_endpoint_url: str | None = None
     s3_region: str = "us-east-1"
     database_url: str | None = None
     data_dir: Path = Field(default_factory=lambda: Path.home() / ".dockanywhere")
@@ -75,6 +79,8 @@ class Settings(BaseSettings):
     def _split_tokens(cls, value: Any) -> list[str]:
         if value is None:
             return []
+        if isinstance(value, str) and value.strip().startswith("["):
+            value = json.loads(value)  # a JSON list is accepted too, as other list settings take it
         items = value.split(",") if isinstance(value, str) else list(value)
         tokens = [str(t).strip() for t in items]
         return [t for t in tokens if t]
@@ -134,7 +140,7 @@ class Settings(BaseSettings):
             raise ValueError(f"scheme must be one of {', '.join(BROKER_SCHEMES)}, got {value!r}")
         return value
 
-    @field_validator("s3_endpoint_url")
+    @field_validator("s3_endpoint_url", "s3_public_endpoint_url")
     @classmethod
     def _endpoint_scheme(cls, value: str | None) -> str | None:
         if value is None:

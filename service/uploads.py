@@ -241,6 +241,8 @@ def zip_directory(src_dir: str | Path, out_path: str | Path, *, root: str | None
     src_dir, out_path = Path(src_dir), Path(out_path)
     if not src_dir.is_dir():
         raise NotADirectoryError(f"not a folder: {src_dir}")
+    if root and any(p in ("", ".", "..") or "\\" in p for p in root.strip("/").split("/")):
+        raise ValueError(f"zip root must be a plain relative folder name, got {root!r}")
     prefix = f"{root.strip('/')}/" if root else ""
     tmp = out_path.with_name(f".{out_path.name}.{uuid.uuid4().hex}.partial")
     try:

@@ -114,6 +114,8 @@ class Records:
 
     `url` is any SQLAlchemy URL for sqlite or PostgreSQL (`postgresql://` uses psycopg 3). All methods
     are safe to call from several threads and processes at once; returned records are detached copies.
+    Pooled connections must not cross a fork: create the Records in the process that uses it, or call
+    `dispose()` in a forked child before its first call.
     """
 
     def __init__(self, url: str, *, busy_timeout_s: float = 30.0, echo: bool = False):

@@ -39,6 +39,7 @@ def open_store(settings_or_url: Settings | str, **s3_options: Any) -> ObjectStor
         url = s.resolved_storage_url()
         options: dict[str, Any] = {
             "endpoint_url": s.s3_endpoint_url,
+            "public_endpoint_url": s.s3_public_endpoint_url,
             "region": s.s3_region,
             "multipart_threshold_bytes": s.s3_multipart_threshold_bytes,
             "multipart_chunk_bytes": s.s3_multipart_chunk_bytes,

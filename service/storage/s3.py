@@ -24,11 +24,11 @@ from botocore.config import Config
 from botocore.exceptions import (
     BotoCoreError,
     ClientError,
-    ConnectionError,
     HTTPClientError,
     IncompleteReadError,
     SSLError,
 )
+from botocore.exceptions import ConnectionError as BotoConnectionError
 
 from .base import ObjectNotFound, ObjectStore, StorageError, TransientStorageError, validate_key, validate_prefix
 
@@ -50,7 +50,7 @@ _TRANSIENT_CODES = {
     "500",
 }
 _TRANSIENT_ERRORS = (
-    ConnectionError,
+    BotoConnectionError,
     HTTPClientError,
     IncompleteReadError,
     RetriesExceededError,
@@ -178,6 +178,7 @@ class S3ObjectStore(ObjectStore):
         prefix: str = "",
         *,
         endpoint_url: str | None = None,
+        public_endpoint_url: str | None = None,
         region: str = "us-east-1",
         multipart_threshold_bytes: int = 8 * MiB,
         multipart_chunk_bytes: int = 8 * MiB,
@@ -193,9 +194,12 @@ class S3ObjectStore(ObjectStore):
         self.endpoint_url = endpoint_url
         self._session = session or boto3.session.Session()
         self._region = region
-        self.client = self._make_client(connect_timeout_s, read_timeout_s, max_attempts)
+        self.client = self._make_client(endpoint_url, connect_timeout_s, read_timeout_s, max_attempts)
         # /readyz wants a quick yes/no, not three patient attempts.
-        self._ping_client = self._make_client(min(connect_timeout_s, 2.0), min(read_timeout_s, 3.0), 1)
+        self._ping_client = self._make_client(endpoint_url, min(connect_timeout_s, 2.0), min(read_timeout_s, 3.0), 1)
+        # Presigning is offline; the URL must name the host that the downloading client can reach.
+        self._presign_client = (self._make_client(public_endpoint_url, connect_timeout_s, read_timeout_s, 1)
+                                if public_endpoint_url else self.client)
         self.transfer_config = TransferConfig(
             multipart_threshold=multipart_threshold_bytes,
             multipart_chunksize=multipart_chunk_bytes,
@@ -214,7 +218,7 @@ class S3ObjectStore(ObjectStore):
     def __repr__(self) -> str:
         return f"S3ObjectStore(bucket={self.bucket!r}, prefix={self.prefix!r}, endpoint_url={self.endpoint_url!r})"
 
-    def _make_client(self, connect_timeout: float, read_timeout: float, attempts: int) -> Any:
+    def _make_client(self, endpoint_url: str | None, connect_timeout: float, read_timeout: float, attempts: int) -> Any:
         config = Config(
             region_name=self._region,
             signature_version="s3v4",
@@ -222,12 +226,12 @@ class S3ObjectStore(ObjectStore):
             read_timeout=read_timeout,
             retries={"mode": "standard", "total_max_attempts": attempts},
             # Custom endpoints (MinIO, Ceph, moto) rarely resolve bucket-name subdomains.
-            s3={"addressing_style": "path"} if self.endpoint_url else {},
+            s3={"addressing_style": "path"} if endpoint_url else {},
             # Flexible checksums on every request break older S3-compatible servers; send them when required.
             request_checksum_calculation="when_required",
             response_checksum_validation="when_required",
         )
-        return self._session.client("s3", endpoint_url=self.endpoint_url, config=config)
+        return self._session.client("s3", endpoint_url=endpoint_url, config=config)
 
     def _full(self, key: str) -> str:
         validate_key(key)
@@ -327,7 +331,7 @@ class S3ObjectStore(ObjectStore):
         if filename:
             params["ResponseContentDisposition"] = content_disposition(filename)
         with _s3_errors("presign", key):
-            return self.client.generate_presigned_url("get_object", Params=params, ExpiresIn=expires_s)
+            return self._presign_client.generate_presigned_url("get_object", Params=params, ExpiresIn=expires_s)
 
     def ping(self) -> None:
         """HEAD the bucket with one short attempt."""

@@ -49,6 +49,9 @@ def test_environment(monkeypatch, tmp_path: Path):
     assert get_settings().api_tokens == ["tok-a", "tok-b", "tok-c"]
     get_settings.cache_clear()
     assert get_settings().api_tokens == []
+    monkeypatch.setenv("DOCKANYWHERE_API_TOKENS", '["json-a", " json-b "]')
+    get_settings.cache_clear()
+    assert get_settings().api_tokens == ["json-a", "json-b"]
 
 
 def test_relative_data_dir_becomes_absolute(monkeypatch, tmp_path: Path):
@@ -73,6 +76,7 @@ def test_relative_data_dir_becomes_absolute(monkeypatch, tmp_path: Path):
     ("database_url", "mysql://u@h/db", "sqlite or postgresql"),
     ("redis_url", "http://host", "scheme must be one of"),
     ("s3_endpoint_url", "127.0.0.1:9000", "http:// or https://"),
+    ("s3_public_endpoint_url", "ftp://x", "http:// or https://"),
 ])
 def test_invalid_values(field: str, value, message: str):
     with pytest.raises(ValidationError, match=message) as info:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+from boto3.exceptions import S3UploadFailedError
+from botocore.exceptions import ClientError, EndpointConnectionError
 from dockanywhere.service.settings import MiB, Settings
 from dockanywhere.service.storage import (
     LocalObjectStore,
@@ -20,6 +22,7 @@ from dockanywhere.service.storage import (
     TransientStorageError,
     open_store,
 )
+from dockanywhere.service.storage.s3 import _translate
 
 BIG_BYTES = 21 * MiB + 12345  # over 20 MB and not a whole number of 5 MiB parts
 
@@ -234,6 +237,18 @@ def test_presigned_url(store: ObjectStore):
         store.presigned_url("out/result.zip", 0)
 
 
+def test_presigned_url_for_a_public_endpoint(moto_s3, boto_session, tmp_path: Path):
+    """Inside a compose network the API reaches S3 by one name, the user's browser by another."""
+    public = moto_s3.endpoint_url.replace("127.0.0.1", "localhost")
+    settings = Settings(storage_url=f"s3://{moto_s3.bucket}/pub-{uuid.uuid4().hex}", data_dir=tmp_path,
+                        s3_endpoint_url=moto_s3.endpoint_url, s3_public_endpoint_url=public)
+    store = open_store(settings, session=boto_session)
+    store.put_stream("a.zip", io.BytesIO(b"public"))
+    url = store.presigned_url("a.zip", 60, filename="a.zip")
+    assert url.startswith(public + "/")
+    assert httpx.get(url, timeout=10).content == b"public"
+
+
 def test_ping(store: ObjectStore):
     store.ping()
 
@@ -293,3 +308,31 @@ def test_open_store_by_url_and_scheme(tmp_path: Path):
         open_store("file:relative/dir")
     with pytest.raises(ValueError):
         open_store("s3://bucket/a/../b")
+
+
+def client_error(code: str, status: int) -> ClientError:
+    return ClientError({"Error": {"Code": code, "Message": "msg"}, "ResponseMetadata": {"HTTPStatusCode": status}},
+                       "PutObject")
+
+
+@pytest.mark.parametrize(("code", "status", "kind"), [
+    ("SlowDown", 503, TransientStorageError),
+    ("InternalError", 500, TransientStorageError),
+    ("Whatever", 502, TransientStorageError),
+    ("TooManyRequests", 429, TransientStorageError),
+    ("NoSuchKey", 404, ObjectNotFound),
+    ("404", 404, ObjectNotFound),
+    ("AccessDenied", 403, StorageError),
+    ("NoSuchBucket", 404, StorageError),
+])
+def test_s3_error_classes(code: str, status: int, kind: type):
+    err = _translate(client_error(code, status), "write", "k")
+    assert type(err) is kind
+    try:  # boto3's upload_file hides the ClientError inside a message-only exception
+        try:
+            raise client_error(code, status)
+        except ClientError as inner:
+            raise S3UploadFailedError(f"Failed to upload: {inner}")  # noqa: B904 - boto3 raises it this way
+    except S3UploadFailedError as wrapped:
+        assert type(_translate(wrapped, "write", "k")) is kind
+    assert type(_translate(EndpointConnectionError(endpoint_url="http://x"), "read", "k")) is TransientStorageError

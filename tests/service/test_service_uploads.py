@@ -228,4 +228,8 @@ def test_zip_directory_failures_leave_nothing(tmp_path: Path):
     (src / "link").symlink_to(src / ".zgroup")
     with pytest.raises(ValueError, match="symbolic link"):
         zip_directory(src, tmp_path / "x.zip")
+    (src / "link").unlink()
+    for bad_root in ("../up", "a/../b", "/", "a\\b"):
+        with pytest.raises(ValueError, match="zip root"):
+            zip_directory(src, tmp_path / "x.zip", root=bad_root)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["src"]

@@ -109,9 +109,10 @@ def get_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
 def cancel_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
     """Cancel a queued or running job; its workers stop at their next progress report."""
     job = _job(state, owner, job_id)
-    after = state.records.cancel(owner, job_id)
+    after = state.records.cancel(owner, job_id) if job.is_active else None
     if after is None or after.state != "cancelled":
-        raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} has already {job.state}")
+        now = after or job
+        raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} is already {now.state}")
     return to_public(after)
 
 
