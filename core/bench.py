@@ -46,16 +46,20 @@ def _per_output(report: dict) -> tuple[list[float], dict[str, list[float]]]:
         eps = outputs.get(src["episode"], [])
         if not eps:
             continue
-        overhead = (src["wall_ms"] - sum(e["wall_ms"] for e in eps)) / len(eps)
         share = {k: v / len(eps) for k, v in src["stages_ms"].items()}
-        for ep in eps:
-            totals.append(ep["wall_ms"] + overhead + close_ms)
+        if report.get("workers", 1) > 1:  # children overlap: only the parent's interval is wall time
+            own = [src["interval_ms"] / len(eps)] * len(eps)
+        else:
+            overhead = (src["interval_ms"] - sum(e["wall_ms"] for e in eps)) / len(eps)
+            own = [e["wall_ms"] + overhead for e in eps]
+        for ep, t in zip(eps, own, strict=True):
+            totals.append(t + close_ms)
             for k, v in (ep["stages_ms"] | share).items():
                 stages.setdefault(k, []).append(v)
     return totals, stages
 
 
-def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3) -> dict:
+def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3, workers: int = 1) -> dict:
     """Run augmentation and the copy ``repeat`` times; return medians (milliseconds)."""
     if repeat < 1:
         raise ValueError(f"repeat must be >= 1, got {repeat}")
@@ -63,7 +67,7 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3) -> dic
     episodes = list(cfg.episodes) if cfg.episodes is not None else list(range(source.num_episodes))
     with tempfile.TemporaryDirectory(prefix="dockanywhere-bench-") as tmp:
         for r in range(repeat):
-            report = augment(source, Path(tmp) / f"aug{r}.zarr", cfg, progress=False)
+            report = augment(source, Path(tmp) / f"aug{r}.zarr", cfg, progress=False, workers=workers)
             t, s = _per_output(report)
             totals += t
             for k, v in s.items():
@@ -76,6 +80,7 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3) -> dic
     return {
         "source": str(source.path),
         "repeat": repeat,
+        "workers": workers,
         "frames_per_source_episode": float(np.mean(np.diff(np.concatenate([[0], source.episode_ends])))),
         "points_per_frame": source.num_points,
         "accepted_episodes": accepted,

@@ -63,6 +63,8 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scale-frames", action="store_true", help="scale motion frame counts with path length")
     g.add_argument("--planner", default="RRTConnect")
     g.add_argument("--episodes", type=_ints, help="only these source episodes")
+    g.add_argument("--workers", type=int, default=1,
+                   help="augment this many source episodes at once in separate processes (same output)")
 
 
 def build_parser(extensions=()) -> argparse.ArgumentParser:
@@ -146,7 +148,8 @@ def cmd_augment(args) -> int:
     from .pipeline import augment, write_json_atomic
 
     cfg = augment_config(args)
-    report = augment(load_source(args), args.out, cfg, overwrite=args.overwrite, progress=not args.no_progress)
+    report = augment(load_source(args), args.out, cfg, overwrite=args.overwrite, progress=not args.no_progress,
+                     workers=args.workers)
     if args.report:
         write_json_atomic(args.report, report)
     n_rej = sum(1 for r in report["rejected"] if r["reason"] != "budget")
@@ -170,7 +173,8 @@ def cmd_plot(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
-    print(json.dumps(run_bench(load_source(args), augment_config(args), repeat=args.repeat), indent=1))
+    print(json.dumps(run_bench(load_source(args), augment_config(args), repeat=args.repeat, workers=args.workers),
+                     indent=1))
     return 0
 
 

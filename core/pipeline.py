@@ -21,6 +21,7 @@ from . import frames
 from .dataset import BackgroundWriter, DatasetError, DatasetWriter, SourceDataset
 from .docks.feasibility import BUDGET, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
 from .docks.proposals import SampleSpec, sample_docks
+from .parallel import pooled_results, run_source_episode
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
@@ -252,9 +253,12 @@ def write_json_atomic(path: str | os.PathLike, obj: dict) -> None:
 
 def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConfig, *, overwrite: bool = False,
             progress: bool = True, on_progress: Callable[[float, str], None] | None = None,
-            allow_empty: bool = False) -> dict:
+            allow_empty: bool = False, workers: int = 1) -> dict:
     """Augment ``source`` into a new dataset at ``out_path``; returns the report dict.
 
+    workers > 1 augments that many source episodes at once in forked processes
+    (``core.parallel``): the same dataset, sooner on a machine with spare cores;
+    progress then arrives once per source episode.
     on_progress(fraction, stage) is called after every proposal; an exception it
     raises (a cancelled job) aborts the run and nothing is written. allow_empty:
     when no dock is accepted, return the report (``"output": None``) instead of
@@ -269,11 +273,13 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
     for i in indices:
         if not 0 <= i < source.num_episodes:
             raise AugmentError(f"episode {i}: the source has {source.num_episodes} episodes")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise AugmentError(f"workers: need a positive integer, got {workers!r}")
     per_ep = cfg.sample.count if cfg.sample is not None else len(cfg.docks)
     report = {"source": str(source.path), "episodes": [], "rejected": [], "source_episodes": []}
     bar = tqdm(total=len(indices) * per_ep, unit="ep", desc="augment", disable=not progress)
     attrs = source.attrs
-    writer = BackgroundWriter(DatasetWriter(out_path, attrs, overwrite=overwrite))
+    writer = None
     cursor = 0
 
     def on_result(res) -> None:
@@ -295,19 +301,36 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
         if on_progress:
             on_progress(done, "augment")
 
+    pooled = workers > 1 and len(indices) > 1
+    # the pool is forked before the writer thread exists (a fork copies no running thread)
+    batches = pooled_results(source, cfg, robot, indices, min(workers, len(indices))) if pooled else None
+    source_env_seed = None
+
+    def record(summary: dict) -> None:
+        nonlocal source_env_seed
+        source_env_seed = summary.pop("env_seed")
+        report["source_episodes"].append(summary)
+
     try:
+        first = next(batches) if pooled else None
+        writer = BackgroundWriter(DatasetWriter(out_path, attrs, overwrite=overwrite))
         with writer:
-            for i in indices:
-                t_src = time.perf_counter()
-                aug = EpisodeAugmenter(source, i, cfg, robot, timer)
-                source_env_seed = aug.episode.env_seed
-                summary = aug.parsed.summary() | {
-                    "dock": _r(aug.source_dock),
-                    "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()}}
-                report["source_episodes"].append(summary)
-                aug.run(on_result)
-                # everything this source episode cost the main thread: read, parse, refused docks, waits
-                summary["wall_ms"] = round((time.perf_counter() - t_src) * 1000, 3)
+            t_prev = time.perf_counter()
+            for k, i in enumerate(indices):
+                if pooled:
+                    summary, outputs, child_totals = first if k == 0 else next(batches)
+                    record(summary)
+                    for res in outputs:
+                        on_result(res)
+                    for stage, v in child_totals.items():
+                        timer.total[stage] += v
+                else:  # streamed: each dock's episode is written (and progress reported) as it is made
+                    run_source_episode(source, i, cfg, robot, timer, on_result=on_result,
+                                       on_summary=record)
+                    summary = report["source_episodes"][-1]
+                # the main thread's wall time per source episode (with a pool: the interval between them)
+                summary["interval_ms"] = round((time.perf_counter() - t_prev) * 1000, 3)
+                t_prev = time.perf_counter()
             if not report["episodes"]:
                 if not allow_empty:
                     raise AugmentError(nothing_accepted(report["rejected"]))
@@ -318,16 +341,30 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
         raise AugmentError(str(e)) from None
     finally:
         bar.close()
+        if pooled:
+            batches.close()  # stops the pool
     for ep, w in zip(report["episodes"], writer.write_seconds, strict=True):
         ep["stages_ms"]["write"] = round(w * 1000, 3)
         timer.total["write"] += w
     report["timing"] |= {k: round(v, 4) for k, v in timer.total.items()} | {
         "total": round(time.perf_counter() - t_job, 4)}
+    report["workers"] = min(workers, len(indices))
     report["feasibility"] = {"visibility": "checked" if attrs.camera is not None
                              else "skipped: the source has no camera attribute",
                              "reachability": "IK for every skill frame", "collision": "replanned with OMPL"}
     report["output"] = str(out_path) if report["episodes"] else None
     return report
+
+
+def _prime(it):
+    """Start a generator (so a pool it opens exists now) without losing its first item."""
+    first = next(it, None)
+
+    def rest():
+        if first is not None:
+            yield first
+        yield from it
+    return rest()
 
 
 def nothing_accepted(rejected: list[dict]) -> str:

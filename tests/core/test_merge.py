@@ -44,6 +44,19 @@ def test_parts_merge_to_the_whole_run(tmp_path: Path) -> None:
             {k: v for k, v in e.items() if k not in strip} for e in merged[key]]
 
 
+def test_process_pool_gives_the_same_dataset(tmp_path: Path) -> None:
+    src = open_dataset(SHARED / "data/demogen/flower.zarr", load_description(SPECS / "flower.yaml"))
+    cfg = AugmentConfig(sample=SampleSpec(count=3, seed=1))
+    one = augment(src, tmp_path / "one.zarr", cfg, progress=False)
+    two = augment(src, tmp_path / "two.zarr", cfg, progress=False, workers=2)
+    assert two["workers"] == 2 and one["workers"] == 1
+    a, b = _arrays(tmp_path / "one.zarr"), _arrays(tmp_path / "two.zarr")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert [e["dock"] for e in one["episodes"]] == [e["dock"] for e in two["episodes"]]
+    assert [r["detail"] for r in one["rejected"]] == [r["detail"] for r in two["rejected"]]
+
+
 def test_empty_parts_are_reported_not_written(tmp_path: Path) -> None:
     src = open_dataset(SHARED / "data/demogen/mug.zarr", load_description(SPECS / "mug.yaml"))
     far = AugmentConfig(docks=((3.0, 3.0, 0.0),), episodes=(0,))  # 4 m away: nothing is reachable
