@@ -138,23 +138,29 @@ class EpisodeAugmenter:
         self.setup_s = timer.lap()
 
     def _scene_obstacles(self) -> SceneObstacles:
-        """Frame-0 points without the robot and what it holds. Points inside the source
-        robot's own collision spheres at frame 0 are robot too, even when the
-        segmentation put them in another cluster (an arm link seen apart from the hand)."""
+        """Frame-0 points without the robot, what it holds, and the space the source arm swept.
+
+        The demonstration certifies its own swept volume as free: a frame-0 point
+        inside the source robot's collision spheres at any frame is the robot seen
+        apart from its cluster, an object it later moved away (a grasped mug's
+        resting place), or depth noise, never an obstacle the real arm went through.
+        """
         masks, objs = self.parsed.masks, self.parsed.objects
         xyz = self.episode.point_cloud[0, :, :3].astype(np.float64)
         keep = ~(masks.moving[0] | (objs.labels0 == 1))
-        if self.episode.joint_pos is not None:
-            q0 = np.asarray(self.episode.joint_pos[0], dtype=np.float64)
-        else:
-            res = self.robot.ik(self.parsed.action_poses[0], self.source_dock, self.robot.neutral)
-            q0 = res.q if res.ok else None
-        if q0 is not None:
+        q_src = self._source_joints()
+        if len(q_src):
             own = CollisionChecker(self.robot, self.source_dock)
-            centres = own.sphere_centers(q0)[0]
-            d = np.linalg.norm(xyz[:, None, :] - centres[None], axis=2) - own.spheres.radius[None]
-            keep &= d.min(axis=1) > self.cfg.robot_clearance
+            keep &= ~_swept(xyz, own.sphere_centers(q_src), own.spheres.radius + self.cfg.robot_clearance)
         return SceneObstacles.from_points(xyz[keep], voxel=self.cfg.scene_voxel)
+
+    def _source_joints(self) -> np.ndarray:
+        """The source arm's joints per frame ``(F, dof)``: recorded, else IK of the targets at the source dock
+        (frames without a solution are left out)."""
+        if self.episode.joint_pos is not None:
+            return np.asarray(self.episode.joint_pos, dtype=np.float64)
+        q, ok = self.robot.ik_trajectory(self.parsed.action_poses, self.source_dock, self.robot.neutral)
+        return q[ok]
 
     def try_dock(self, dock: np.ndarray) -> Accepted:
         """Generate the episode at ``dock`` ``(3,)``; raises ``Infeasible``."""
@@ -222,6 +228,21 @@ class EpisodeAugmenter:
         if want is not None:
             on_result({"source_episode": self.index, "dock": None, "reason": BUDGET,
                        "detail": f"accepted {got} of {want} docks after {tried} proposals (budget {tried})"})
+
+
+def _swept(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, chunk: int = 16) -> np.ndarray:
+    """Which points lie inside any sphere of any frame.
+
+    points ``(N, 3)``; centres ``(F, S, 3)`` world m; radius ``(S,)`` m. Returns ``(N,) bool``.
+    Frames go in chunks so the distance block stays small.
+    """
+    inside = np.zeros(len(points), dtype=bool)
+    for f in range(0, len(centres), chunk):
+        c = centres[f:f + chunk].reshape(-1, 3)
+        r = np.tile(radius, min(chunk, len(centres) - f))
+        d2 = ((points[:, None, :] - c[None]) ** 2).sum(axis=2)
+        inside |= (d2 < r[None] ** 2).any(axis=1)
+    return inside
 
 
 def _r(dock) -> list[float]:

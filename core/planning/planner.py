@@ -25,6 +25,9 @@ from ..robot.model import RobotModel
 PLANNERS = ("RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar")
 #: metres of end-effector motion counted per radian of end-effector rotation in retiming
 ROT_WEIGHT_M_PER_RAD = 0.1
+# A straight joint-space path is kept when its end-effector path is at most this
+# many times the straight-line distance (+1 cm); otherwise the Cartesian line is tried.
+CHORD_SLACK = 1.3
 
 
 class PlanningError(RuntimeError):
@@ -91,7 +94,9 @@ def _check_endpoints(checker: CollisionChecker, q_start: np.ndarray, q_goal: np.
 def plan_joint_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig | None = None) -> np.ndarray:
     """Collision-free joint path from ``q_start`` to ``q_goal`` ((dof,) rad each).
 
-    Tries the straight joint-space segment first; otherwise plans with OMPL. Returns a
+    Tries the straight joint-space segment first, then the straight Cartesian line
+    (:func:`cartesian_path`), keeping the one with the shorter end-effector path;
+    when both collide it plans with OMPL. Returns a
     (K, dof) float64 path with ``path[0] == q_start`` and ``path[-1] == q_goal`` exactly.
     Raises :class:`PlanningError`.
     """
@@ -101,13 +106,52 @@ def plan_joint_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConf
     q_goal = np.asarray(q_goal, dtype=np.float64).reshape(dof)
     _check_endpoints(checker, q_start, q_goal)
     direct = densify(np.stack([q_start, q_goal]), cfg.resolution)
+    model, dock = checker.model, checker.dock
+    chord = float(np.linalg.norm(model.fk(q_goal, dock)[:3, 3] - model.fk(q_start, dock)[:3, 3]))
+    candidates = []
     if checker.valid_batch(direct).all():
-        return direct
+        # a joint-space line can swing the hand far off the chord; keep it only when it does not
+        if ee_path_length(direct, model, dock) <= CHORD_SLACK * chord + 0.01:
+            return direct
+        candidates.append(direct)
+    line = cartesian_path(checker, q_start, q_goal, cfg)
+    if line is not None:
+        candidates.append(line)
+    if candidates:
+        return min(candidates, key=lambda p: ee_path_length(p, model, dock))
     path = densify(_ompl_solve(checker, q_start, q_goal, cfg), cfg.resolution)
     path[0], path[-1] = q_start, q_goal
     if not checker.valid_batch(path).all():
         raise PlanningError("planning", "the OMPL path failed dense re-verification")
     return path
+
+
+def cartesian_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig,
+                   step_m: float = 0.01, step_rad: float = 0.05, max_joint_step: float = 0.2) -> np.ndarray | None:
+    """The end effector on a straight line (and a slerp of its rotation) from
+    ``fk(q_start)`` to ``fk(q_goal)``, by IK warm-started along it; None when IK
+    fails, the arm would change branch (a joint step over ``max_joint_step`` rad) or
+    the path collides. Returns (K, dof) float64 rad, densified to ``cfg.resolution``.
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    model, dock = checker.model, checker.dock
+    Ta, Tb = model.fk(q_start, dock), model.fk(q_goal, dock)
+    dist = float(np.linalg.norm(Tb[:3, 3] - Ta[:3, 3]))
+    angle = float(frames.rotation_angles_between(Ta[:3, :3], Tb[:3, :3]))
+    k = max(2, math.ceil(max(dist / step_m, angle / step_rad)))
+    s = np.linspace(0.0, 1.0, k + 1)[1:-1]
+    poses = np.repeat(np.eye(4)[None], len(s), axis=0)
+    poses[:, :3, 3] = Ta[:3, 3] + s[:, None] * (Tb[:3, 3] - Ta[:3, 3])
+    poses[:, :3, :3] = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([Ta[:3, :3], Tb[:3, :3]])))(s).as_matrix()
+    qs, ok = model.ik_trajectory(poses, dock, q_start)
+    if not ok.all():
+        return None
+    path = np.concatenate([q_start[None], qs, q_goal[None]])
+    if np.abs(np.diff(path, axis=0)).max() > max_joint_step:
+        return None
+    path = densify(path, cfg.resolution)
+    return path if checker.valid_batch(path).all() else None
 
 
 def _make_motion_validator(ob, si, checker: CollisionChecker, resolution: float, dof: int):

@@ -198,3 +198,23 @@ def test_plan_segment(robot):
     seg = plan_segment(cc, qa, qb, 30, include_start=True, cfg=PlannerConfig(seed=2))
     assert seg.shape == (30, 7) and np.array_equal(seg[0], qa)
     assert cc.valid_batch(seg).all()
+
+
+@pytest.mark.parametrize("dock", DOCKS)
+def test_cartesian_line_keeps_the_hand_on_the_chord(robot, dock):
+    from dockanywhere.core.planning.planner import cartesian_path
+
+    qa, qb = _endpoints(robot, dock)
+    checker = CollisionChecker(robot, dock)
+    path = cartesian_path(checker, qa, qb, PlannerConfig())
+    assert path is not None
+    np.testing.assert_array_equal(path[0], qa)
+    np.testing.assert_array_equal(path[-1], qb)
+    p = robot.fk(path, dock)[:, :3, 3]
+    a, b = p[0], p[-1]
+    u = (b - a) / np.linalg.norm(b - a)
+    off = np.linalg.norm((p - a) - ((p - a) @ u)[:, None] * u, axis=1)
+    assert off.max() < 0.01  # within 1 cm of the straight line (IK tolerance plus joint interpolation)
+    # plan_joint_path takes the shorter of the joint line and the Cartesian line
+    chosen = plan_joint_path(checker, qa, qb)
+    assert ee_path_length(chosen, robot, dock) <= 1.3 * np.linalg.norm(b - a) + 0.01

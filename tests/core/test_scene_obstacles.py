@@ -1,0 +1,29 @@
+"""The obstacle scene never calls the source demonstration itself a collision."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from dockanywhere.core.dataset import load_description, open_dataset
+from dockanywhere.core.docks.proposals import SampleSpec
+from dockanywhere.core.pipeline import AugmentConfig, EpisodeAugmenter, Timer, robot_config_from_attrs
+from dockanywhere.core.robot import CollisionChecker, RobotModel
+
+SHARED = Path(os.environ.get("DOCKANYWHERE_SHARED", "/work/shared"))
+SPECS = Path(__file__).resolve().parents[1] / "data" / "demogen"
+
+
+@pytest.mark.parametrize("name", ["mug", "flower", "egg"])
+def test_source_motion_is_free_at_its_own_dock(name):
+    src = open_dataset(SHARED / "data/demogen" / f"{name}.zarr", load_description(SPECS / f"{name}.yaml"))
+    cfg = AugmentConfig(sample=SampleSpec(count=1))
+    robot = RobotModel.from_config(robot_config_from_attrs(src.attrs))
+    for i in range(src.num_episodes):
+        aug = EpisodeAugmenter(src, i, cfg, robot, Timer())
+        q = aug._source_joints()
+        assert len(q) == len(aug.parsed.action_poses)  # IK reaches every source target at the source dock
+        checker = CollisionChecker(robot, aug.source_dock, aug.scene, margin=cfg.collision_margin)
+        assert checker.valid_batch(q).all(), f"{name} episode {i}: {checker.why_invalid(q[~checker.valid_batch(q)][0])}"
+        assert len(aug.scene.points) > 50  # the objects are still obstacles
