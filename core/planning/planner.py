@@ -127,11 +127,13 @@ def plan_joint_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConf
 
 
 def cartesian_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig,
-                   step_m: float = 0.01, step_rad: float = 0.05, max_joint_step: float = 0.2) -> np.ndarray | None:
+                   step_m: float = 0.01, step_rad: float = 0.05, max_joint_step: float = 0.2,
+                   line_tol_m: float = 0.01) -> np.ndarray | None:
     """The end effector on a straight line (and a slerp of its rotation) from
     ``fk(q_start)`` to ``fk(q_goal)``, by IK warm-started along it; None when IK
-    fails, the arm would change branch (a joint step over ``max_joint_step`` rad) or
-    the path collides. Returns (K, dof) float64 rad, densified to ``cfg.resolution``.
+    fails, the hand leaves the line by more than ``line_tol_m``, the arm would change
+    branch (a joint step over ``max_joint_step`` rad) or the path collides.
+    Returns (K, dof) float64 rad, densified to ``cfg.resolution``.
     """
     from scipy.spatial.transform import Rotation, Slerp
 
@@ -146,6 +148,13 @@ def cartesian_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfi
     poses[:, :3, :3] = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([Ta[:3, :3], Tb[:3, :3]])))(s).as_matrix()
     qs, ok = model.ik_trajectory(poses, dock, q_start)
     if not ok.all():
+        return None
+    # A redundant arm drifts in its null space along the line and arrives beside q_goal:
+    # spread the remaining gap over the path (null-space motion barely moves the hand),
+    # then make sure the hand still follows the line.
+    qs = qs + s[:, None] * (q_goal - qs[-1])[None]
+    off = model.fk(qs, dock)[:, :3, 3] - poses[:, :3, 3]
+    if np.linalg.norm(off, axis=1).max() > line_tol_m:
         return None
     path = np.concatenate([q_start[None], qs, q_goal[None]])
     if np.abs(np.diff(path, axis=0)).max() > max_joint_step:
