@@ -92,6 +92,9 @@ def build_parser(extensions=()) -> argparse.ArgumentParser:
     _add_augment_args(p)
     p.add_argument("--repeat", type=int, default=3)
     parser.handlers = dict(COMMANDS)
+    from .training.cli import register as register_training
+
+    parser.handlers |= register_training(sub)
     for register in extensions:
         parser.handlers |= register(sub)
     return parser
