@@ -13,7 +13,7 @@ from . import __version__
 from .api.deps import AppState
 from .api.limits import BodySizeLimit
 from .api.routes import datasets, health, jobs, pages
-from .queue import TASK_AUGMENT_START, Dispatcher
+from .queue import FIRST_TASK, Dispatcher
 from .records import Records
 from .settings import Settings, get_settings
 from .storage import open_store
@@ -27,7 +27,9 @@ def redeliver(state: AppState) -> int:
     n = 0
     for job in state.records.jobs_to_redeliver(older_than_s=0):
         try:
-            state.dispatcher.send(TASK_AUGMENT_START, job.id)
+            if job.kind not in FIRST_TASK:
+                continue
+            state.dispatcher.send(FIRST_TASK[job.kind], job.id)
         except Exception as e:
             log.warning("redelivery stopped, broker unreachable: %s", e)
             break

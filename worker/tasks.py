@@ -22,6 +22,7 @@ from dockanywhere.service.queue import (
     TASK_AUGMENT_PART,
     TASK_AUGMENT_START,
     TASK_INSPECT,
+    TASK_TRAIN,
 )
 from dockanywhere.service.storage import TransientStorageError
 from dockanywhere.service.uploads import UploadError
@@ -30,6 +31,7 @@ from .app import app
 from .context import JobCancelled, get_context
 from .jobs import augment as augment_job
 from .jobs import inspect as inspect_job
+from .jobs import train as train_job
 
 log = logging.getLogger(__name__)
 MAX_RETRIES = 8
@@ -81,6 +83,11 @@ def augment_part(self, job_id: str, part: int) -> Any:
 @app.task(name=TASK_AUGMENT_ASSEMBLE, bind=True, max_retries=MAX_RETRIES)
 def augment_assemble(self, job_id: str) -> Any:
     return _run_step(self, job_id, lambda: augment_job.assemble(get_context(), job_id))
+
+
+@app.task(name=TASK_TRAIN, bind=True, max_retries=MAX_RETRIES)
+def train(self, job_id: str) -> Any:
+    return _run_step(self, job_id, lambda: train_job.run(get_context(), job_id))
 
 
 @app.task(name=TASK_INSPECT, bind=True, max_retries=MAX_RETRIES)

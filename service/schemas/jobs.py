@@ -81,11 +81,22 @@ class AugmentJobCreate(BaseModel):
 
 
 class TrainJobCreate(BaseModel):
+    """Train DP3 on an uploaded dataset (``dataset_id``) or an augment job's output (``augment_job_id``)."""
+
     model_config = ConfigDict(extra="forbid")
-    dataset_id: Annotated[str, Field(min_length=1, max_length=64)]
+    dataset_id: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    augment_job_id: Annotated[str, Field(min_length=1, max_length=64)] | None = None
     preset: Literal["dp3", "simple_dp3"] = "simple_dp3"
     epochs: Annotated[int, Field(strict=True, ge=1, le=100_000)] = 100
-    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    batch_size: Annotated[int, Field(strict=True, ge=1, le=4096)] = 128
+    num_points: Annotated[int, Field(strict=True, ge=16, le=100_000)] | None = None
+    seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] = 0
+
+    @model_validator(mode="after")
+    def _one_source(self) -> TrainJobCreate:
+        if (self.dataset_id is None) == (self.augment_job_id is None):
+            raise ValueError("give either 'dataset_id' or 'augment_job_id', not both")
+        return self
 
 
 class EvaluateJobCreate(BaseModel):

@@ -63,23 +63,31 @@ def start(ctx: WorkerContext, job_id: str, send) -> int:
     return len(todo)
 
 
-class _Progress:
-    """Turns the core's per-part progress into the job's, throttled; raises when the job stops."""
+class _Throttle:
+    """Passes progress on at most every PROGRESS_EVERY_S; raises JobCancelled when the
+    records say the job stopped (``report`` returned False)."""
 
-    def __init__(self, ctx: WorkerContext, job, part: int) -> None:
-        self.ctx, self.job, self.part = ctx, job, part
-        self.done = len(ctx.records.parts_done(job.id))
-        self.last = 0.0
+    def __init__(self, report, job_id: str) -> None:
+        self.report, self.job_id, self.last = report, job_id, 0.0
 
     def __call__(self, fraction: float, stage: str) -> None:
         now = time.monotonic()
         if now - self.last < PROGRESS_EVERY_S and fraction < 1.0:
             return
         self.last = now
-        overall = (self.done + fraction) / self.job.parts_total * (1 - ASSEMBLE_SHARE)
-        if not self.ctx.records.update_progress(self.job.id, overall, f"{stage} part {self.part + 1}"
-                                                f"/{self.job.parts_total}"):
-            raise JobCancelled(f"job {self.job.id} stopped")
+        if not self.report(fraction, stage):
+            raise JobCancelled(f"job {self.job_id} stopped")
+
+
+def _part_progress(ctx: WorkerContext, job, part: int) -> _Throttle:
+    """The core's progress within one part, as the job's overall progress."""
+    done = len(ctx.records.parts_done(job.id))
+
+    def report(fraction: float, stage: str) -> bool:
+        overall = (done + fraction) / job.parts_total * (1 - ASSEMBLE_SHARE)
+        return ctx.records.update_progress(job.id, overall, f"{stage} part {part + 1}/{job.parts_total}")
+
+    return _Throttle(report, job.id)
 
 
 def run_part(ctx: WorkerContext, job_id: str, part: int, send) -> bool:
@@ -93,7 +101,8 @@ def run_part(ctx: WorkerContext, job_id: str, part: int, send) -> bool:
         cfg = augment_config_from_request(request)
         with ctx.scratch() as tmp:
             out = Path(tmp) / "part.zarr"
-            report = augment(source, out, cfg, progress=False, allow_empty=True, on_progress=_Progress(ctx, job, part))
+            report = augment(source, out, cfg, progress=False, allow_empty=True,
+                             on_progress=_part_progress(ctx, job, part))
             if report["output"] is not None:
                 zip_directory(out, Path(tmp) / "part.zip")
                 ctx.store.put_file(keys.part_dataset(job_id, part), Path(tmp) / "part.zip")

@@ -9,7 +9,7 @@ from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import RedirectResponse, StreamingResponse
 
 from ... import keys
-from ...queue import TASK_AUGMENT_START
+from ...queue import FIRST_TASK
 from ...records import JobRecord
 from ...schemas.jobs import (
     ArtifactList,
@@ -46,7 +46,7 @@ def _job(state: AppState, owner: str, job_id: str) -> JobRecord:
 def enqueue(state: AppState, job: JobRecord) -> None:
     """Send the job's first task; a broker outage leaves it queued for redelivery at start-up."""
     try:
-        state.dispatcher.send(TASK_AUGMENT_START, job.id)
+        state.dispatcher.send(FIRST_TASK[job.kind], job.id)
     except Exception as e:
         log.warning("job %s: broker unreachable, it stays queued for redelivery: %s", job.id, e)
         return
@@ -75,13 +75,24 @@ def create_augment_job(body: AugmentJobCreate, state: StateDep, owner: OwnerDep)
 _NOT_YET = {501: {"description": "this job kind is not available yet"}}
 
 
-@router.post("/train", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted, responses=_NOT_YET)
+@router.post("/train", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
+             responses={404: {"description": "no such dataset or augment job"},
+                        409: {"description": "the augment job has not succeeded"}})
 def create_train_job(body: TrainJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
-    """Train DP3 on a dataset (queue ``train``). Not available in this version: 501."""
-    if state.records.get_dataset(owner, body.dataset_id) is None:
+    """Train DP3 on a dataset (queue ``train``); the checkpoint is an artifact of the job."""
+    if body.dataset_id is not None and state.records.get_dataset(owner, body.dataset_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"dataset {body.dataset_id} not found")
-    raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, "training jobs are not available in this version yet "
-                                                         "(DP3 training arrives with issue 5)")
+    if body.augment_job_id is not None:
+        source = _job(state, owner, body.augment_job_id)
+        if source.kind != "augment" or source.state != "succeeded":
+            raise HTTPException(status.HTTP_409_CONFLICT, f"job {source.id} is a {source.state} {source.kind} job; "
+                                                          "training needs a succeeded augment job")
+    job = state.records.create_job(owner, "train", body.model_dump(mode="json"))
+    enqueue(state, job)
+    return JobAccepted(id=job.id, state=job.state)
+
+
+_NOT_YET = {501: {"description": "this job kind is not available yet"}}
 
 
 @router.post("/evaluate", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted, responses=_NOT_YET)

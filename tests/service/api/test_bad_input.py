@@ -179,9 +179,16 @@ def test_auth_required(stack):
     assert r.status_code == 401
 
 
-def test_train_and_evaluate_say_not_yet(stack, dataset_id):
+def test_train_requests_and_evaluate_not_yet(stack, dataset_id):
     with stack.client() as c:
-        r = c.post("/v1/jobs/train", json={"dataset_id": dataset_id})
-        assert r.status_code == 501 and "not available" in _detail(r)
+        r = c.post("/v1/jobs/train", json={"dataset_id": dataset_id, "augment_job_id": "x"})
+        assert r.status_code == 422 and "not both" in _detail(r)
+        assert c.post("/v1/jobs/train", json={"augment_job_id": "nope"}).status_code == 404
+        queued = c.post("/v1/jobs/augment", json={"dataset_id": dataset_id, "sample": {"count": 1}}).json()["id"]
+        r = c.post("/v1/jobs/train", json={"augment_job_id": queued})
+        assert r.status_code == 409 and "succeeded augment job" in _detail(r)
+        c.delete(f"/v1/jobs/{queued}")
+        r = c.post("/v1/jobs/train", json={"dataset_id": dataset_id, "epochs": "3"})
+        assert r.status_code == 422
         r = c.post("/v1/jobs/evaluate", json={"checkpoint_job_id": "x", "docks": [[0, 0, 0]]})
-        assert r.status_code == 501
+        assert r.status_code == 501 and "not available" in _detail(r)

@@ -99,3 +99,36 @@ def test_one_machine_default_streams_artifacts(tmp_path, make_stack):
         assert png.content[:8] == b"\x89PNG\r\n\x1a\n"
     want = arrays(cli_augment(tmp_path, "--dock=0.03,0.02,0.05", "--dock=-0.02,0.03,-0.05", "--seed", "1"))
     assert len(report["episodes"]) == len(np.asarray(want["meta/episode_ends"]))
+
+
+def test_train_job_on_an_augment_job_gives_a_loadable_checkpoint(tmp_path, make_stack):
+    """augment -> train (queue "train") -> checkpoint.zip that loads and acts."""
+    import torch
+    from dockanywhere.core.training import load_policy
+
+    stack = make_stack(None)
+    stack.start_api()
+    stack.start_worker()
+    with stack.client() as c:
+        ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
+        aug = wait_job(c, c.post("/v1/jobs/augment", json={"dataset_id": ds["id"], "sample": {"count": 1},
+                                                           "episodes": [0]}).json()["id"])
+        assert aug["state"] == "succeeded", stack.log_tail()
+        r = c.post("/v1/jobs/train", json={"augment_job_id": aug["id"], "epochs": 1, "batch_size": 16,
+                                           "num_points": 64})
+        assert r.status_code == 202, r.text
+        job = wait_job(c, r.json()["id"], timeout_s=300)
+        assert job["state"] == "succeeded", (job, stack.log_tail())
+        assert job["result"]["steps"] >= 1 and job["result"]["samples_per_s"] > 0
+        names = {a["name"] for a in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
+        assert names == {"checkpoint.zip", "loss.png", "run.json"}
+        (tmp_path / "ckpt.zip").write_bytes(c.get(f"/v1/jobs/{job['id']}/artifacts/checkpoint.zip").content)
+    with zipfile.ZipFile(tmp_path / "ckpt.zip") as z:
+        z.extractall(tmp_path / "ckpt")
+    policy = load_policy(tmp_path / "ckpt", device="cpu")
+    src = zarr.open(str(MUG), "r")
+    obs = {"point_cloud": torch.from_numpy(src["data/point_cloud"][:2, :64, :3][None]),
+           "agent_pos": torch.from_numpy(src["data/state"][:2][None])}
+    act = policy.predict_action(obs)["action"]
+    assert act.shape == (1, policy.config.n_action_steps, src["data/action"].shape[1])
+    assert torch.isfinite(act).all()
