@@ -5,10 +5,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 SHARED="${DOCKANYWHERE_SHARED:-$(cd .. && pwd)/shared}"
 
-if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then
-  # open3d links against libusb
-  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
-  $SUDO apt-get update -qq && $SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null
+SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+# libusb: open3d links it; chromium + chromium-driver: the status page's browser test;
+# redis-server: the service tests run private brokers (the machine's own keeps running)
+need=""
+for p in libusb-1.0-0 chromium chromium-driver redis-server; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || need="$need $p"
+done
+if [ -n "$need" ]; then
+  $SUDO apt-get update -qq && $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $need >/dev/null
 fi
 [ -x .venv/bin/python ] || python3.11 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip

@@ -83,7 +83,10 @@ def _sqlite_engine(url: str, busy_timeout_s: float, echo: bool) -> Engine:
     engine = create_engine(
         url,
         echo=echo,
-        pool_pre_ping=True,
+        # a local file never drops a connection: no pre-ping round trip on every checkout
+        pool_pre_ping=False,
+        # one connection per API thread (anyio's pool has 40), so checkouts never reopen files
+        **({} if in_memory else {"pool_size": 40, "max_overflow": 8}),
         # One in-memory database must be one shared connection, or each checkout would see an empty one.
         poolclass=StaticPool if in_memory else None,
         connect_args={"check_same_thread": False, "timeout": busy_timeout_s},

@@ -6,13 +6,25 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 JobKind = Literal["augment", "train", "evaluate"]
 
 # Strict: "0.1" (a string) is refused rather than coerced; NaN and inf are refused.
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+
+
+def _no_text(v):
+    # JSON Schema counts 2.0 as an integer, so 2.0 passes; "2" and true are refused, never coerced
+    if isinstance(v, str | bool):
+        raise ValueError("must be a number, not a string or boolean")
+    return v
+
+
+def Int(**bounds):  # noqa: N802 (used as a type)
+    """An integer type with JSON-Schema bounds (ge, le) that refuses strings and booleans."""
+    return Annotated[int, Field(**bounds), BeforeValidator(_no_text)]
 
 
 def _range(v: tuple[float, float], name: str) -> tuple[float, float]:
@@ -25,11 +37,11 @@ class SampleSpec(BaseModel):
     """Sample ``count`` feasible docks per source episode around the target object."""
 
     model_config = ConfigDict(extra="forbid")
-    count: Annotated[int, Field(strict=True, ge=1, le=1000)]
+    count: Int(ge=1, le=1000)
     distance_ratio: tuple[Number, Number] = (0.85, 1.15)
     bearing_deg: tuple[Number, Number] = (-20.0, 20.0)
     yaw_deg: tuple[Number, Number] = (-15.0, 15.0)
-    budget: Annotated[int, Field(strict=True, ge=1, le=100_000)] | None = None
+    budget: Int(ge=1, le=100_000) | None = None
 
     @model_validator(mode="after")
     def _ranges(self) -> SampleSpec:
@@ -46,7 +58,7 @@ class AugmentOptions(BaseModel):
     threshold: Annotated[float, Field(strict=True, gt=0, lt=2, allow_inf_nan=False)] = 0.1
     anchor: Literal["contact", "object"] = "contact"
     fine_motion: bool = True
-    boundaries: list[Annotated[int, Field(strict=True, ge=0)]] | None = None
+    boundaries: list[Int(ge=0)] | None = None
     scale_frames: bool = False
     planner: Literal["RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar"] = "RRTConnect"
 
@@ -54,12 +66,14 @@ class AugmentOptions(BaseModel):
 class AugmentJobCreate(BaseModel):
     """``docks`` (explicit world docks ``[x m, y m, yaw rad]``) or ``sample``, not both."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "oneOf": [{"required": ["docks"]}, {"required": ["sample"]}]})
     dataset_id: Annotated[str, Field(min_length=1, max_length=64)]
-    docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=1000)] | None = None
-    sample: SampleSpec | None = None
-    seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] = 0
-    episodes: list[Annotated[int, Field(strict=True, ge=0)]] | None = None
+    # Not nullable: leave a field out instead (the schema's oneOf says which one must be there).
+    docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=1000)] = None
+    sample: SampleSpec = None
+    seed: Int(ge=0, le=2**31 - 1) = 0
+    episodes: list[Int(ge=0)] | None = None
     options: AugmentOptions = Field(default_factory=AugmentOptions)
 
     @model_validator(mode="after")
@@ -83,14 +97,15 @@ class AugmentJobCreate(BaseModel):
 class TrainJobCreate(BaseModel):
     """Train DP3 on an uploaded dataset (``dataset_id``) or an augment job's output (``augment_job_id``)."""
 
-    model_config = ConfigDict(extra="forbid")
-    dataset_id: Annotated[str, Field(min_length=1, max_length=64)] | None = None
-    augment_job_id: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "oneOf": [{"required": ["dataset_id"]}, {"required": ["augment_job_id"]}]})
+    dataset_id: Annotated[str, Field(min_length=1, max_length=64)] = None
+    augment_job_id: Annotated[str, Field(min_length=1, max_length=64)] = None
     preset: Literal["dp3", "simple_dp3"] = "simple_dp3"
-    epochs: Annotated[int, Field(strict=True, ge=1, le=100_000)] = 100
-    batch_size: Annotated[int, Field(strict=True, ge=1, le=4096)] = 128
-    num_points: Annotated[int, Field(strict=True, ge=16, le=100_000)] | None = None
-    seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] = 0
+    epochs: Int(ge=1, le=100_000) = 100
+    batch_size: Int(ge=1, le=4096) = 128
+    num_points: Int(ge=16, le=100_000) | None = None
+    seed: Int(ge=0, le=2**31 - 1) = 0
 
     @model_validator(mode="after")
     def _one_source(self) -> TrainJobCreate:
@@ -104,8 +119,8 @@ class EvaluateJobCreate(BaseModel):
     checkpoint_job_id: Annotated[str, Field(min_length=1, max_length=64)]
     task: str = "PickCube-v1"
     docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=100)]
-    episodes: Annotated[int, Field(strict=True, ge=1, le=1000)] = 10
-    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    episodes: Int(ge=1, le=1000) = 10
+    seed: Int(ge=0) = 0
 
 
 class JobAccepted(BaseModel):
@@ -145,5 +160,3 @@ class ArtifactList(BaseModel):
     items: list[ArtifactPublic]
 
 
-class ErrorPublic(BaseModel):
-    detail: str

@@ -18,11 +18,12 @@ from ... import keys
 from ...queue import TASK_INSPECT
 from ...records import DatasetRecord, new_id
 from ...schemas.datasets import DatasetList, DatasetPublic
+from ...schemas.errors import COMMON, error
 from ...uploads import UploadError, extract_zarr_zip
 from ..deps import AppState, OwnerDep, StateDep
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
+router = APIRouter(prefix="/v1/datasets", tags=["datasets"], responses=COMMON)
 COPY_CHUNK = 1 << 20
 
 
@@ -92,8 +93,8 @@ def _ingest(state: AppState, owner: str, upload: UploadFile, describe: bytes | N
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=DatasetPublic,
-             responses={413: {"description": "upload over the size limit"},
-                        422: {"description": "not a zip, unsafe zip, or not a valid dataset (names the key)"}})
+             responses={413: error("upload over the size limit"),
+                        422: error("not a zip, an unsafe zip, or not a valid dataset (names the key)")})
 async def upload_dataset(
     state: StateDep, owner: OwnerDep,
     file: Annotated[UploadFile, File(description="a zip of a .zarr directory (contract v1, or described)")],
@@ -116,7 +117,7 @@ def list_datasets(state: StateDep, owner: OwnerDep, limit: Annotated[int, Query(
     return DatasetList(items=[to_public(r) for r in items], total=total, limit=limit, offset=offset)
 
 
-@router.get("/{dataset_id}", response_model=DatasetPublic, responses={404: {"description": "no such dataset"}})
+@router.get("/{dataset_id}", response_model=DatasetPublic, responses={404: error("no such dataset")})
 def get_dataset(dataset_id: str, state: StateDep, owner: OwnerDep) -> DatasetPublic:
     """What ``dockanywhere inspect`` shows; ``inspect`` fills in once a worker has parsed it."""
     rec = state.records.get_dataset(owner, dataset_id)

@@ -11,6 +11,7 @@ from fastapi.responses import RedirectResponse, StreamingResponse
 from ... import keys
 from ...queue import FIRST_TASK
 from ...records import JobRecord
+from ...schemas.errors import COMMON, error
 from ...schemas.jobs import (
     ArtifactList,
     ArtifactPublic,
@@ -25,9 +26,10 @@ from ...schemas.jobs import (
 from ..deps import AppState, OwnerDep, StateDep
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=COMMON)
 STREAM_CHUNK = 1 << 20
-NOT_FOUND = {404: {"description": "no such job (or another token's)"}}
+_ARTIFACT_TYPES = sorted({*keys.MEDIA_TYPES.values(), "application/octet-stream"})
+NOT_FOUND = {404: error("no such job (or another token's)")}
 
 
 def to_public(job: JobRecord) -> JobPublic:
@@ -54,7 +56,7 @@ def enqueue(state: AppState, job: JobRecord) -> None:
 
 
 @router.post("/augment", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
-             responses={404: {"description": "no such dataset"}, 422: {"description": "invalid request"}})
+             responses={404: error("no such dataset")})
 def create_augment_job(body: AugmentJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
     """Augment a dataset to explicit or sampled docks; poll ``GET /v1/jobs/{id}``."""
     ds = state.records.get_dataset(owner, body.dataset_id)
@@ -72,12 +74,12 @@ def create_augment_job(body: AugmentJobCreate, state: StateDep, owner: OwnerDep)
     return JobAccepted(id=job.id, state=job.state)
 
 
-_NOT_YET = {501: {"description": "this job kind is not available yet"}}
+_NOT_YET = {501: error("this job kind is not available yet")}
 
 
 @router.post("/train", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
-             responses={404: {"description": "no such dataset or augment job"},
-                        409: {"description": "the augment job has not succeeded"}})
+             responses={404: error("no such dataset or augment job"),
+                        409: error("the augment job has not succeeded")})
 def create_train_job(body: TrainJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
     """Train DP3 on a dataset (queue ``train``); the checkpoint is an artifact of the job."""
     if body.dataset_id is not None and state.records.get_dataset(owner, body.dataset_id) is None:
@@ -92,7 +94,7 @@ def create_train_job(body: TrainJobCreate, state: StateDep, owner: OwnerDep) -> 
     return JobAccepted(id=job.id, state=job.state)
 
 
-_NOT_YET = {501: {"description": "this job kind is not available yet"}}
+_NOT_YET = {501: error("this job kind is not available yet")}
 
 
 @router.post("/evaluate", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted, responses=_NOT_YET)
@@ -116,7 +118,7 @@ def get_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
 
 
 @router.delete("/{job_id}", response_model=JobPublic,
-               responses=NOT_FOUND | {409: {"description": "the job has already finished"}})
+               responses=NOT_FOUND | {409: error("the job has already finished")})
 def cancel_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
     """Cancel a queued or running job; its workers stop at their next progress report."""
     job = _job(state, owner, job_id)
@@ -144,8 +146,10 @@ def list_artifacts(job_id: str, state: StateDep, owner: OwnerDep) -> ArtifactLis
     return ArtifactList(items=items)
 
 
-@router.get("/{job_id}/artifacts/{name}", responses=NOT_FOUND | {
-    200: {"content": {"application/octet-stream": {}}, "description": "the artifact, streamed"},
+@router.get("/{job_id}/artifacts/{name}", response_class=StreamingResponse, responses=NOT_FOUND | {
+    200: {"content": {t: {"schema": {"type": "object"} if t == "application/json" else
+                          {"type": "string", "format": "binary"}} for t in _ARTIFACT_TYPES},
+          "description": "the artifact, streamed with Content-Length"},
     307: {"description": "redirect to a presigned URL (S3 stores)"}})
 def get_artifact(job_id: str, name: str, state: StateDep, owner: OwnerDep):
     """Download an artifact: streamed with Content-Length, or a presigned-URL redirect on S3."""

@@ -121,7 +121,9 @@ def test_every_v1_route_documents_its_4xx(schema):
         gap = expected_4xx(path, method, op) - set(op["responses"])
         if gap:
             missing[f"{method.upper()} {path}"] = sorted(gap)
-    assert not missing, f"4xx responses the routes return but do not document: {missing}"
+    if missing:
+        lines = "\n".join(f"  {op}: {', '.join(codes)}" for op, codes in missing.items())
+        pytest.fail(f"4xx responses the routes return but do not document:\n{lines}")
 
 
 def test_documented_responses_have_descriptions(schema):
@@ -147,7 +149,7 @@ def _one_shot(service: dict) -> bool:
 
 def test_compose_services_and_healthchecks(compose):
     services = compose["services"]
-    assert LONG_RUNNING <= set(services), sorted(services)
+    assert set(services) >= LONG_RUNNING, sorted(services)
     assert services["redis"]["image"].startswith("redis:7")
     for name, svc in services.items():
         if _one_shot(svc):

@@ -1,0 +1,110 @@
+"""The status page at ``/`` in a real browser: headless Chromium (Debian's chromium + chromium-driver) driven
+by Selenium against a live one-machine stack (embedded broker, local store, a worker process)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import MUG, TOKEN, upload, wait_job, zip_dataset
+
+CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
+CHROME_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                "--disable-dev-shm-usage", "--window-size=1280,1100")
+
+# Everything the assertions need, read in one script: the page re-renders its table every 2 s.
+READ_PAGE = """
+const id = arguments[0];
+const row = document.querySelector(`tr.job[data-id="${id}"]`);
+const img = document.getElementById("dock-map");
+const report = document.getElementById("report");
+const bar = row && row.querySelector("progress");
+return {
+  row: row ? Array.from(row.children, td => td.textContent) : null,
+  stateClass: row ? row.children[2].className : null,
+  progress: bar ? {value: bar.value, max: bar.max, position: bar.position} : null,
+  heading: (document.querySelector("#detail h2") || {}).textContent || null,
+  report: report ? report.textContent : null,
+  image: img ? {complete: img.complete, width: img.naturalWidth, height: img.naturalHeight, src: img.src} : null,
+  error: document.getElementById("error").textContent,
+};
+"""
+
+
+def _browser(tmp_path: Path):
+    for path, pkg in ((CHROMIUM, "chromium"), (CHROMEDRIVER, "chromium-driver")):
+        if not path.exists():
+            pytest.fail(f"{path} is missing: apt-get install -y {pkg}")
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        pytest.fail("selenium is not installed (pip install 'selenium>=4.20')")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = str(CHROMIUM)
+    for flag in CHROME_FLAGS:
+        opts.add_argument(flag)
+    profile = tmp_path / "chrome-profile"
+    profile.mkdir()
+    opts.add_argument(f"--user-data-dir={profile}")
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    # An explicit driver path: Selenium Manager never runs (it would try to download one).
+    return webdriver.Chrome(service=Service(str(CHROMEDRIVER), log_output=str(tmp_path / "chromedriver.log")),
+                            options=opts)
+
+
+def test_status_page_shows_a_finished_job(tmp_path, make_stack):
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    stack = make_stack(None)
+    stack.start_api()
+    stack.start_worker()
+    with stack.client() as c:
+        ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
+        body = {"dataset_id": ds["id"], "docks": [[0.03, 0.02, 0.05], [-0.02, 0.03, -0.05]], "seed": 1}
+        r = c.post("/v1/jobs/augment", json=body)
+        assert r.status_code == 202, r.text
+        job = wait_job(c, r.json()["id"])
+        assert job["state"] == "succeeded", (job, stack.log_tail())
+        report = c.get(f"/v1/jobs/{job['id']}/artifacts/report.json").json()
+
+    driver = _browser(tmp_path)
+    try:
+        driver.get(f"{stack.url}/#token={TOKEN}&job={job['id']}")
+        assert driver.title == "DockAnywhere jobs"
+
+        def rendered(d):
+            page = d.execute_script(READ_PAGE, job["id"])
+            img = page["image"]
+            return page if page["row"] and page["report"] and img and img["complete"] and img["width"] > 0 else None
+
+        try:
+            page = WebDriverWait(driver, 30, poll_frequency=0.2).until(rendered)
+        except Exception:
+            driver.save_screenshot(str(tmp_path / "status-page-timeout.png"))
+            pytest.fail(f"the page never rendered the job: {driver.execute_script(READ_PAGE, job['id'])}\n"
+                        f"{driver.get_log('browser')}")
+        shot = tmp_path / "status-page.png"
+        assert driver.save_screenshot(str(shot)) and shot.stat().st_size > 10_000
+        browser_log = driver.get_log("browser")
+    finally:
+        driver.quit()
+
+    assert page["error"] == ""
+    # the jobs table: [short id, kind, state, progress, stage or error, created]
+    assert page["row"][0] == job["id"][:8] and page["row"][1] == "augment"
+    assert page["row"][2] == "succeeded" and page["stateClass"] == "state-succeeded"
+    assert page["progress"] == {"value": 1, "max": 1, "position": 1}, page["progress"]
+    assert page["row"][3].strip() == "100%"
+    # the job's detail: the report's summary and the dock map the worker drew
+    assert page["heading"] == f"job {job['id']} (succeeded)"
+    want = f"{len(report['episodes'])} episodes from {len(report['source_episodes'])} source episodes; refused: "
+    assert page["report"].startswith(want), (page["report"], want)
+    refused = len(report["rejected"])
+    assert (page["report"] == want + "none") == (refused == 0), page["report"]
+    assert page["image"]["src"].startswith("blob:") and page["image"]["width"] >= 100 and page["image"]["height"] >= 100
+    # no script error and no failed request (the browser asks for a favicon the API does not serve)
+    severe = [e for e in browser_log if e["level"] == "SEVERE" and "favicon.ico" not in e["message"]]
+    assert not severe, severe
+    print(f"screenshot: {shot}")  # pytest -s shows where to look at it
