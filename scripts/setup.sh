@@ -18,6 +18,8 @@ fi
 [ -x .venv/bin/python ] || python3.11 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[dev]"
+# ManiSkill + SAPIEN on the CPU (Mesa's lavapipe from bookworm-backports); see the script
+DOCKANYWHERE_SIM_CHECK="${DOCKANYWHERE_SIM_CHECK:-1}" ./scripts/setup_sim.sh .venv
 
 if [ "${1:-}" != "--no-run" ] && [ -d "$SHARED/data/demogen" ]; then
   out=$(mktemp -d)

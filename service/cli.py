@@ -21,6 +21,7 @@ def _register(sub) -> dict:
                    help="also start a worker (the default when DOCKANYWHERE_REDIS_URL is unset)")
     p.add_argument("--no-worker", dest="worker", action="store_false")
     p.add_argument("--concurrency", type=int, default=1, help="worker processes")
+    p.add_argument("--access-log", action="store_true", help="log every request (off: it costs latency)")
     p = sub.add_parser("submit", help="upload a dataset to a server, augment it there, download the result")
     p.add_argument("source", help="source dataset (zarr directory or zip)")
     p.add_argument("--server", required=True, help="e.g. http://127.0.0.1:8000")
@@ -51,7 +52,8 @@ def cmd_serve(args) -> int:
     worker = args.worker if args.worker is not None else settings.redis_url is None
     proc = subprocess.Popen(worker_command(args.concurrency)) if worker else None
     try:
-        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info")
+        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
+                    access_log=args.access_log)
     finally:
         if proc is not None:
             proc.terminate()

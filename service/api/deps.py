@@ -25,7 +25,8 @@ class AppState:
     dispatcher: Dispatcher
 
 
-def get_state(request: Request) -> AppState:
+# async: dependencies that do no I/O run on the event loop instead of a thread-pool hop each.
+async def get_state(request: Request) -> AppState:
     return request.app.state.dockanywhere
 
 
@@ -33,7 +34,7 @@ StateDep = Annotated[AppState, Depends(get_state)]
 _bearer = HTTPBearer(auto_error=False, description="an API token from DOCKANYWHERE_API_TOKENS")
 
 
-def current_owner(state: StateDep,
+async def current_owner(state: StateDep,
                   creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> str:
     """The owner id of the bearer token; 401 without a valid one."""
     if creds is None or creds.scheme.lower() != "bearer":

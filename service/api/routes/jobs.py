@@ -113,7 +113,9 @@ def list_jobs(state: StateDep, owner: OwnerDep, job_state: Annotated[JobState | 
 
 
 @router.get("/{job_id}", response_model=JobPublic, responses=NOT_FOUND)
-def get_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
+async def get_job(job_id: str, state: StateDep, owner: OwnerDep) -> JobPublic:
+    # The hot path of every polling client: one indexed row read (well under a millisecond), cheaper
+    # on the event loop than a hop to the thread pool and back.
     return to_public(_job(state, owner, job_id))
 
 

@@ -1,0 +1,97 @@
+"""``dockanywhere sim record|replay|eval``: wire with :func:`register` and :func:`run`.
+
+In ``core/cli.py``: ``from .sim.cli import register as register_sim, run as run_sim``, call
+``register_sim(sub)`` in ``build_parser`` and add ``"sim": run_sim`` to ``COMMANDS``. Building
+the parser imports nothing heavy; the simulator loads when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _dock(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,yaw (m, m, rad), got {text!r}") from None
+    return x, y, yaw
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``sim`` command (with ``record``, ``replay``, ``eval``) to a subparsers object."""
+    p = subparsers.add_parser("sim", help="ManiSkill: record expert demos, replay datasets, evaluate policies")
+    sub = p.add_subparsers(dest="sim_command", required=True)
+    r = sub.add_parser("record", help="record scripted-expert demonstrations at one dock")
+    r.add_argument("--task", required=True, help="PickCube-v1, StackCube-v1, PushCube-v1, PullCube-v1, ...")
+    r.add_argument("--episodes", type=int, default=10)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", required=True, help="output zarr directory")
+    r.add_argument("--num-points", type=int, default=1024)
+    r.add_argument("--dock", type=_dock, metavar="X,Y,YAW", help="base pose (default ManiSkill's -0.615,0,0)")
+    r.add_argument("--rotation", default="rot6d", help="rotation code of state/action rows")
+    r.add_argument("--rgb", action="store_true", help="store xyz + rgb (N, 6)")
+    r.add_argument("--overwrite", action="store_true")
+    r = sub.add_parser("replay", help="replay a dataset open loop: success, Chamfer and accuracy per episode")
+    r.add_argument("dataset")
+    r.add_argument("--task", required=True)
+    r.add_argument("--report", help="write the JSON report here")
+    r.add_argument("--episodes", type=_ints, metavar="I,J,...")
+    r = sub.add_parser("eval", help="success table of a policy at docking points")
+    r.add_argument("--task", required=True)
+    r.add_argument("--policy", choices=["scripted", "replay"], default="scripted")
+    r.add_argument("--dataset", help="replay policy: the dataset to replay (its docks and seeds by default)")
+    r.add_argument("--dock", type=_dock, action="append", metavar="X,Y,YAW",
+                   help="repeatable; write --dock=-0.6,0,0 for negative x")
+    r.add_argument("--episodes", type=int, default=5)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--report", help="write the JSON table here")
+    p.set_defaults(command="sim")
+    return p
+
+
+def _record(args) -> dict:
+    from .envs import NOMINAL_DOCK
+    from .record import record
+
+    return record(args.task, args.episodes, args.seed, args.out, num_points=args.num_points,
+                  dock=args.dock or NOMINAL_DOCK, rotation=args.rotation, rgb=args.rgb, overwrite=args.overwrite)
+
+
+def _replay(args) -> dict:
+    from .replay import replay
+
+    rep = replay(args.dataset, args.task, args.report, episodes=args.episodes)
+    return {"overall": rep["overall"], "per_episode_success": [e["success"] for e in rep["episodes"]]}
+
+
+def _eval(args) -> dict:
+    from .envs import NOMINAL_DOCK
+    from .evaluate import ReplayPolicy, ScriptedPolicy, dataset_cases, evaluate
+
+    if args.policy == "scripted":
+        return evaluate(ScriptedPolicy, args.task, args.dock or [NOMINAL_DOCK], args.episodes, args.seed,
+                        report=args.report)
+    if not args.dataset:
+        raise ValueError("--policy replay needs --dataset")
+    from dockanywhere.core.dataset import open_dataset
+
+    src = open_dataset(args.dataset)
+    cases = dataset_cases(src)
+    return evaluate(ReplayPolicy.factory(src), args.task, list(cases), 0, 0, cases=cases, attrs=src.attrs,
+                    num_points=src.num_points, rgb=src.channels == 6, report=args.report)
+
+
+def run(args) -> int:
+    """Handler for ``dockanywhere sim ...``: prints a JSON summary, returns the exit code."""
+    out = {"record": _record, "replay": _replay, "eval": _eval}[args.sim_command](args)
+    print(json.dumps(out, indent=1))
+    return 0

@@ -1,0 +1,175 @@
+"""Closed-loop evaluation of a policy at docking points: a success table.
+
+A policy sees what a dataset holds and answers with what a dataset holds:
+
+* observation ``{"point_cloud": (N, 3|6) float32`` world xyz m [+ rgb 0-255],
+  ``"agent_pos": (Ds,) float32`` the state row (TCP pose world + gripper columns, the
+  dataset's ``state`` layout), ``"point_label": (N,) uint8``, ``"joint_pos": (7,) float32}``
+  (the last two are simulator privileges a learned policy should not need);
+* action: ``(Da,)`` or ``(K, Da)`` contract action rows (absolute world TCP target + gripper,
+  the dataset's ``action`` layout); ``K`` rows are executed one per step (action chunks).
+
+A ``policy_factory(context) -> Policy`` is called once per episode, right after the seeded
+reset, with an :class:`EpisodeContext` (task, dock, seed, attribute and the env itself, which
+only scripted policies may read).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from dockanywhere.core.dataset import DatasetAttrs, SourceDataset, open_dataset
+
+from .control import action_rows, sim_action
+from .envs import OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, reset, task_spec
+from .expert import OPEN, ScriptedExpert
+from .observe import Observer, Workspace, contract_attrs
+from .record import _success
+from .replay import write_json_atomic
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Maps one observation (see module doc) to contract action rows ``(Da,)`` or ``(K, Da)``."""
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+@dataclass
+class EpisodeContext:
+    """What a policy factory learns about the episode: task id, dock ``(3,)`` (x, y m, yaw rad),
+    env_seed, the contract attribute actions must follow, and the env (privileged)."""
+
+    task: str
+    dock: np.ndarray
+    env_seed: int
+    attrs: DatasetAttrs
+    env: Any
+
+
+class ScriptedPolicy:
+    """The scripted expert as a Policy (reads the simulator state through ``context.env``)."""
+
+    def __init__(self, context: EpisodeContext) -> None:
+        self.expert = ScriptedExpert(context.env, context.task)
+        self.attrs = context.attrs
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        pose, grip = self.expert.next()
+        return action_rows(pose[None], np.array([grip]), self.attrs)[0]
+
+
+class ReplayPolicy:
+    """Open-loop replay of the dataset episode recorded for this (env_seed, dock).
+
+    Use :meth:`factory`; the whole episode is returned as one action chunk, and the last
+    action is repeated once it is exhausted.
+    """
+
+    def __init__(self, actions: np.ndarray) -> None:
+        self.actions = np.asarray(actions, dtype=np.float32)
+        self.t = 0
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        a = self.actions[min(self.t, len(self.actions) - 1)]
+        self.t += 1
+        return a
+
+    @staticmethod
+    def factory(dataset: str | Path | SourceDataset) -> Callable[[EpisodeContext], ReplayPolicy]:
+        src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
+        seeds = src.env_seeds
+        if seeds is None:
+            raise ValueError("replay policy: the dataset has no meta/env_seed")
+
+        def make(ctx: EpisodeContext) -> ReplayPolicy:
+            hit = np.nonzero((seeds == ctx.env_seed) & np.all(np.abs(src.base_poses - ctx.dock) < 1e-6, axis=1))[0]
+            if len(hit) == 0:
+                raise ValueError(f"replay policy: no episode for seed {ctx.env_seed} at dock {list(ctx.dock)}")
+            return ReplayPolicy(src.episode(int(hit[0])).action)
+
+        return make
+
+
+def dataset_cases(dataset: str | Path | SourceDataset) -> dict[tuple[float, float, float], list[int]]:
+    """Dock -> env seeds recorded there, for evaluating a ReplayPolicy on exactly those cases."""
+    src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
+    if src.env_seeds is None:
+        raise ValueError("the dataset has no meta/env_seed")
+    cases: dict[tuple[float, float, float], list[int]] = {}
+    for d, s in zip(src.base_poses, src.env_seeds, strict=True):
+        cases.setdefault(tuple(float(v) for v in d), []).append(int(s))
+    return cases
+
+
+def run_policy_episode(env, policy_factory, ctx_base: dict, observer: Observer, seed: int, dock,
+                       max_steps: int) -> dict:
+    """One closed-loop episode; ``{success, steps, first_success}`` (success = task success at any step)."""
+    obs, _ = reset(env, seed, dock)
+    ctx = EpisodeContext(env_seed=int(seed), dock=np.asarray(dock, dtype=np.float64), env=env, **ctx_base)
+    policy = policy_factory(ctx)
+    attrs, last, pending = ctx.attrs, OPEN, []
+    for t in range(max_steps):
+        if not pending:
+            fr = observer.frame(obs, last)
+            out = np.asarray(policy.act({"point_cloud": fr["point_cloud"], "agent_pos": fr["state"],
+                                         "point_label": fr["point_label"], "joint_pos": fr["joint_pos"]}))
+            pending = list(out.reshape(-1, attrs.action.width))
+        row = pending.pop(0)
+        obs, _, _, _, info = env.step(sim_action(row, attrs, base_pose(env)))
+        last = float(row[attrs.action.gripper[0]])
+        if _success(info):
+            return {"success": True, "steps": t + 1}
+    return {"success": False, "steps": max_steps}
+
+
+def evaluate(policy_factory: Callable[[EpisodeContext], Policy], task: str, docks: Sequence[Sequence[float]],
+             episodes: int, seed: int, *, env_seeds: Sequence[int] | None = None, attrs: DatasetAttrs | None = None,
+             camera: CameraSetup | None = None, workspace: Workspace | None = None, num_points: int = 1024,
+             rgb: bool = False, max_steps: int | None = None, report: str | Path | None = None,
+             cases: dict[tuple[float, float, float], list[int]] | None = None, env=None) -> dict:
+    """Success table of ``policy_factory`` on ``task`` at each dock.
+
+    Every dock is tried on the same env seeds (``env_seeds``, default ``seed .. seed +
+    episodes - 1``), unless ``cases`` maps each dock to its own seeds (:func:`dataset_cases`).
+    attrs: the contract the policy speaks (default :func:`.observe.contract_attrs`, rot6d;
+    pass a training dataset's); camera / workspace / num_points / rgb: its observations.
+    env: reuse a dock env of ``task``. Returns ``{task, seeds, docks: [{dock, success,
+    episodes, rate, per_episode, steps}], overall: {success, episodes, rate}, seconds}``.
+    """
+    spec = task_spec(task)
+    seeds = [int(s) for s in (env_seeds if env_seeds is not None else range(seed, seed + episodes))]
+    plan = cases if cases is not None else {tuple(float(v) for v in d): seeds for d in docks}
+    if not plan or not all(plan.values()):
+        raise ValueError("evaluate: need at least one dock and one episode")
+    if camera is None and attrs is not None and attrs.camera is not None:
+        camera = CameraSetup.from_spec(attrs.camera)
+    t0 = time.perf_counter()
+    own = env is None
+    if own:
+        env = make_env(task, camera=camera, obs_mode=OBS_RGB if rgb else OBS_XYZ)
+    try:
+        attrs = attrs or contract_attrs(spec, camera_params(env))
+        observer = Observer(env, attrs, num_points, workspace or Workspace(), rgb)
+        rows = []
+        for dock, dock_seeds in plan.items():
+            res = [run_policy_episode(env, policy_factory, {"task": task, "attrs": attrs}, observer, s, dock,
+                                      max_steps or spec.max_steps) for s in dock_seeds]
+            ok = [r["success"] for r in res]
+            rows.append({"dock": list(dock), "success": int(sum(ok)), "episodes": len(ok),
+                         "rate": sum(ok) / len(ok), "per_episode": ok, "steps": [r["steps"] for r in res]})
+    finally:
+        if own:
+            env.close()
+    n_ok, n = sum(r["success"] for r in rows), sum(r["episodes"] for r in rows)
+    used = sorted({s for v in plan.values() for s in v})
+    out = {"task": task, "seeds": used, "docks": rows, "overall": {"success": n_ok, "episodes": n, "rate": n_ok / n},
+           "seconds": round(time.perf_counter() - t0, 2)}
+    if report is not None:
+        write_json_atomic(report, out)
+    return out

@@ -1,0 +1,119 @@
+"""Record scripted-expert demonstrations at one dock into a contract-v1 dataset.
+
+Each episode: seeded reset at the dock, then per 20 Hz step the observation (cropped and
+farthest-point-sampled world point cloud with labels, state, joint positions) is stored with
+the expert's action, an absolute world TCP target plus gripper command. The env executes
+exactly the stored float32 row (converted to the base frame), so replaying the dataset
+reproduces the recording. Episodes that do not reach the task's success are dropped; after
+the first success frame ``tail`` more frames are kept (the arm holding still), so replays
+of edited data do not hinge on the very last step.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import zarr
+from dockanywhere.core.dataset import DatasetWriter
+
+from .control import action_rows, sim_action
+from .envs import NOMINAL_DOCK, OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, reset, task_spec
+from .expert import OPEN, ScriptedExpert
+from .observe import Observer, Workspace, contract_attrs
+
+#: root attribute (beside ``dockanywhere``) describing how a sim dataset was made
+SIM_ATTR = "dockanywhere_sim"
+
+
+def _success(info: dict) -> bool:
+    return bool(np.asarray(info["success"]).reshape(-1)[0])
+
+
+def run_expert_episode(env, task: str, observer: Observer, seed: int, dock, max_steps: int, tail: int = 5) -> dict:
+    """One expert episode. Returns ``{frames: {key: (T, ...) arrays}, success: bool, first_success: int | None}``.
+
+    frames keys: point_cloud ``(T, N, C) f32`` world, point_label ``(T, N) u8``, state
+    ``(T, Ds) f32``, joint_pos ``(T, 7) f32``, action ``(T, Da) f32`` world targets.
+    """
+    attrs = observer.attrs
+    obs, _ = reset(env, seed, dock)
+    expert = ScriptedExpert(env, task)
+    keys = ("point_cloud", "point_label", "state", "joint_pos", "action")
+    rows: dict[str, list] = {k: [] for k in keys}
+    last, first = OPEN, None
+    for t in range(max_steps):
+        fr = observer.frame(obs, last)
+        pose, grip = expert.next()
+        row = action_rows(pose[None], np.array([grip]), attrs)[0]
+        obs, _, _, _, info = env.step(sim_action(row, attrs, base_pose(env)))
+        last = grip
+        for k in keys[:-1]:
+            rows[k].append(fr[k])
+        rows["action"].append(row)
+        if first is None and _success(info):
+            first = t
+        if first is not None and t >= first + tail:
+            break
+    return {"frames": {k: np.stack(v) for k, v in rows.items()}, "success": first is not None, "first_success": first}
+
+
+def record(task: str, episodes: int, seed: int, out: str | Path, *, num_points: int = 1024,
+           dock: Sequence[float] = NOMINAL_DOCK, camera: CameraSetup | None = None,
+           workspace: Workspace | None = None, rotation: str = "rot6d", rgb: bool = False,
+           max_attempts: int | None = None, tail: int = 5, overwrite: bool = False, env=None) -> dict:
+    """Record ``episodes`` successful expert episodes of ``task`` at ``dock`` into ``out``.
+
+    Seeds ``seed, seed + 1, ...`` are tried until ``episodes`` succeed (at most
+    ``max_attempts``, default ``2 * episodes + 4``). ``meta/env_seed`` keeps each episode's
+    seed, ``meta/base_pose`` the dock. env: reuse a dock env of ``task`` (its camera and
+    observation mode then apply; ``camera`` and ``rgb`` must agree with them). Returns a
+    summary dict (seeds kept / failed, frames, seconds).
+    """
+    spec = task_spec(task)
+    if episodes < 1 or num_points < 1:
+        raise ValueError("episodes and num_points must be >= 1")
+    dock = tuple(float(v) for v in dock)
+    workspace = workspace or Workspace()
+    t0 = time.perf_counter()
+    own = env is None
+    if own:
+        env = make_env(task, dock=dock, camera=camera, obs_mode=OBS_RGB if rgb else OBS_XYZ)
+    try:
+        attrs = contract_attrs(spec, camera_params(env), rotation)
+        observer = Observer(env, attrs, num_points, workspace, rgb)
+        kept, failed, lengths = [], [], []
+        limit = max_attempts if max_attempts is not None else 2 * episodes + 4
+        with DatasetWriter(out, attrs, overwrite=overwrite) as writer:
+            for s in range(seed, seed + limit):
+                ep = run_expert_episode(env, task, observer, s, dock, spec.max_steps, tail)
+                if not ep["success"]:
+                    failed.append(s)
+                    continue
+                f = ep["frames"]
+                writer.add_episode(f["point_cloud"], f["state"], f["action"], base_pose=np.asarray(dock),
+                                   point_label=f["point_label"], joint_pos=f["joint_pos"], env_seed=s)
+                kept.append(s)
+                lengths.append(len(f["action"]))
+                if len(kept) == episodes:
+                    break
+            if not kept:
+                raise RuntimeError(f"{task}: the expert succeeded in none of seeds {seed}..{seed + limit - 1}")
+    finally:
+        if own:
+            env.close()
+    sim = {"task": task, "env_id": spec.dock_env_id, "control_mode": "pd_ee_pose", "workspace": workspace.to_dict(),
+           "num_points": num_points, "rgb": rgb, "tail": tail}
+    zarr.open_group(str(out), mode="r+").attrs[SIM_ATTR] = sim
+    return {"task": task, "out": str(out), "dock": list(dock), "seeds": kept, "failed_seeds": failed,
+            "frames": lengths, "seconds": round(time.perf_counter() - t0, 2), "complete": len(kept) == episodes}
+
+
+def sim_attrs(path: str | Path) -> dict | None:
+    """The ``dockanywhere_sim`` attribute of a dataset, or None (augmented outputs do not carry it)."""
+    try:
+        return dict(zarr.open_group(str(path), mode="r").attrs.get(SIM_ATTR) or {}) or None
+    except Exception:
+        return None

@@ -1,0 +1,117 @@
+"""Record PickCube with the scripted expert, replay it, corrupt it, augment it, evaluate.
+
+One env serves the whole module (start-up ~10 s); CPU rendering is ~0.1 s a step, so
+the module runs in about two minutes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mani_skill")
+
+from dockanywhere.core.dataset import DatasetWriter, open_dataset  # noqa: E402
+from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
+from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
+from dockanywhere.core.sim.envs import make_env  # noqa: E402
+from dockanywhere.core.sim.evaluate import ReplayPolicy, ScriptedPolicy, dataset_cases, evaluate  # noqa: E402
+from dockanywhere.core.sim.record import record  # noqa: E402
+from dockanywhere.core.sim.replay import replay  # noqa: E402
+from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
+
+# numpy 2 deprecation notices from sapien / mani-skill internals, once per step
+pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+TASK = "PickCube-v1"
+SHARED = Path(os.environ.get("DOCKANYWHERE_SHARED", Path(__file__).resolve().parents[4] / "shared"))
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = make_env(TASK)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def recorded(env, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec") / "pick.zarr"
+    summary = record(TASK, 2, 0, out, env=env)
+    return out, summary
+
+
+def test_recorded_dataset_follows_the_contract(recorded, env):
+    out, summary = recorded
+    assert summary["complete"] and summary["seeds"] == [0, 1]
+    src = open_dataset(out)
+    assert src.num_episodes == 2 and src.num_points == 1024 and src.channels == 3
+    np.testing.assert_array_equal(src.env_seeds, [0, 1])
+    np.testing.assert_allclose(src.base_poses, [[-0.615, 0, 0]] * 2)
+    ep = src.episode(0)
+    assert ep.joint_pos.shape == (ep.num_frames, 7) and ep.action.shape == (ep.num_frames, 10)
+    assert {1, 2} <= set(np.unique(ep.point_label).tolist())
+    assert src.attrs.robot.is_default and [o.to_dict() for o in src.attrs.objects] == [{"name": "cube", "label": 2}]
+    assert src.attrs.camera is not None
+    checker = SHARED / "tools" / "check_dataset.py"
+    if checker.exists():
+        res = subprocess.run([sys.executable, str(checker), str(out)], capture_output=True, text=True)
+        assert res.returncode == 0, res.stdout[-2000:]
+
+
+def test_source_replay_succeeds_and_matches(recorded, env, tmp_path):
+    out, _ = recorded
+    rep = replay(out, TASK, tmp_path / "r.json", env=env)
+    assert json.loads((tmp_path / "r.json").read_text())["overall"]["success"] == 2
+    assert [e["success"] for e in rep["episodes"]] == [True, True]
+    o = rep["overall"]
+    assert o["accuracy_mm"]["all"]["median"] < 0.5 and o["chamfer_mm"]["all"]["median"] < 1.0
+    assert max(e["state_pos_err_mm"]["max"] for e in rep["episodes"]) < 1.0
+
+
+def _shifted_copy(src_path: Path, out: Path, shift) -> None:
+    src = open_dataset(src_path)
+    with DatasetWriter(out, src.attrs) as w:
+        for ep in src:
+            action = ep.action.copy()
+            action[:, :3] += np.asarray(shift, dtype=np.float32)
+            w.add_episode(ep.point_cloud, ep.state, action, base_pose=ep.base_pose, point_label=ep.point_label,
+                          joint_pos=ep.joint_pos, env_seed=ep.env_seed)
+
+
+def test_actions_shifted_5cm_fail(recorded, env, tmp_path):
+    out, _ = recorded
+    bad = tmp_path / "bad.zarr"
+    _shifted_copy(out, bad, (0.0, 0.0, 0.05))  # the fingers close 5 cm above the cube
+    rep = replay(bad, TASK, env=env, episodes=[0])
+    assert rep["episodes"][0]["success"] is False
+
+
+def test_augmented_docks_replay_successfully(recorded, env, tmp_path):
+    out, _ = recorded
+    cfg = AugmentConfig(sample=SampleSpec(count=2, seed=0), actions=ActionConfig(scale_frames=True), episodes=(0,))
+    report = augment(open_dataset(out), tmp_path / "aug.zarr", cfg, progress=False)
+    assert len(report["episodes"]) == 2
+    rep = replay(tmp_path / "aug.zarr", TASK, env=env)
+    assert [e["success"] for e in rep["episodes"]] == [True, True]
+    docks = [e["dock"] for e in rep["episodes"]]
+    assert all(np.linalg.norm(np.subtract(d[:2], (-0.615, 0.0))) > 0.02 or abs(d[2]) > 0.03 for d in docks)
+    # objects are not edited before the grasp: their points match the render closely
+    assert rep["overall"]["accuracy_mm"]["object"]["median"] < 2.0
+
+
+def test_evaluate_scripted_and_replay_policies(recorded, env):
+    table = evaluate(ScriptedPolicy, TASK, [(-0.58, -0.08, -0.3)], 1, 5, env=env)
+    assert table["overall"] == {"success": 1, "episodes": 1, "rate": 1.0} and table["seeds"] == [5]
+    out, _ = recorded
+    src = open_dataset(out)
+    cases = dataset_cases(src)
+    assert cases == {(-0.615, 0.0, 0.0): [0, 1]}
+    table = evaluate(ReplayPolicy.factory(src), TASK, list(cases), 0, 0, cases={(-0.615, 0.0, 0.0): [1]},
+                     attrs=src.attrs, env=env)
+    assert table["docks"][0]["per_episode"] == [True]
