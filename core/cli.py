@@ -92,11 +92,13 @@ def build_parser(extensions=()) -> argparse.ArgumentParser:
     _add_augment_args(p)
     p.add_argument("--repeat", type=int, default=3)
     parser.handlers = dict(COMMANDS)
+    from .experiments.cli import register as register_experiment
     from .sim.cli import register as register_sim
     from .sim.cli import run as run_sim
     from .training.cli import register as register_training
 
     parser.handlers |= register_training(sub)
+    parser.handlers |= register_experiment(sub)
     register_sim(sub)
     parser.handlers["sim"] = run_sim
     for register in extensions:

@@ -19,12 +19,12 @@ import numpy as np
 
 from . import frames
 from .dataset import BackgroundWriter, DatasetError, DatasetWriter, SourceDataset
-from .docks.feasibility import BUDGET, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
+from .docks.feasibility import BUDGET, PLANNING, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
 from .docks.proposals import SampleSpec, sample_docks
 from .parallel import pooled_results, run_source_episode
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
-from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
+from .synthesis.actions import SKILL, ActionConfig, GeneratedActions, check_steps, generate_actions
 from .synthesis.observations import SyntheticEpisode, synthesize
 
 # "write" runs on the writer thread, overlapping the next episode's work; the
@@ -214,6 +214,12 @@ class EpisodeAugmenter:
     def run(self, on_result: Callable[[Accepted | dict], None]) -> None:
         """Try proposals until the count is met (sampling) or the list ends (explicit)."""
         want = self.cfg.sample.count if self.cfg.sample is not None else None
+        if self.parsed.segments[0].kind == SKILL:
+            # the start pose must be carried with the base, yet a skill keeps its world poses
+            on_result({"source_episode": self.index, "dock": None, "reason": PLANNING,
+                       "detail": "the episode starts inside a skill segment: there is no leading motion to "
+                                 "carry the start pose with the base (try a smaller --threshold)"})
+            return
         got = tried = 0
         for dock in self.proposals():
             tried += 1
@@ -316,7 +322,7 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
             bar.update(1)
         else:
             report["rejected"].append(res)
-            if res["reason"] == BUDGET:
+            if res["dock"] is None:  # a whole source episode given up (budget spent, or not augmentable)
                 bar.update(per_ep - sum(1 for x in report["episodes"] if x["source_episode"] == res["source_episode"]))
         done = bar.n / max(bar.total, 1)
         if on_progress:

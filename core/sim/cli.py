@@ -47,7 +47,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--episodes", type=_ints, metavar="I,J,...")
     r = sub.add_parser("eval", help="success table of a policy at docking points")
     r.add_argument("--task", required=True)
-    r.add_argument("--policy", choices=["scripted", "replay"], default="scripted")
+    r.add_argument("checkpoint", nargs="?", help="a DP3 run directory (or unpacked checkpoint.zip): --policy dp3")
+    r.add_argument("--policy", choices=["scripted", "replay", "dp3"], default=None,
+                   help="default: dp3 when a checkpoint is given, else scripted")
+    r.add_argument("--device", default="cpu", help="dp3: torch device")
     r.add_argument("--dataset", help="replay policy: the dataset to replay (its docks and seeds by default)")
     r.add_argument("--dock", type=_dock, action="append", metavar="X,Y,YAW",
                    help="repeatable; write --dock=-0.6,0,0 for negative x")
@@ -76,6 +79,17 @@ def _replay(args) -> dict:
 def _eval(args) -> dict:
     from .envs import NOMINAL_DOCK
     from .evaluate import ReplayPolicy, ScriptedPolicy, dataset_cases, evaluate
+
+    policy = args.policy or ("dp3" if args.checkpoint else "scripted")
+    if policy == "dp3":
+        if not args.checkpoint:
+            raise ValueError("--policy dp3 needs a CHECKPOINT (a training run directory)")
+        from .dp3_policy import dp3_factory
+
+        factory, attrs, n = dp3_factory(args.checkpoint, args.device)
+        return evaluate(factory, args.task, args.dock or [NOMINAL_DOCK], args.episodes, args.seed, attrs=attrs,
+                        num_points=n, report=args.report)
+    args.policy = policy
 
     if args.policy == "scripted":
         return evaluate(ScriptedPolicy, args.task, args.dock or [NOMINAL_DOCK], args.episodes, args.seed,
