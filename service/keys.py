@@ -9,7 +9,7 @@ ARTIFACT_DOCK_MAP = "dock_map.png"
 AUGMENT_ARTIFACTS = (ARTIFACT_DATASET, ARTIFACT_DOCK_MAP, ARTIFACT_REPORT)
 MEDIA_TYPES = {ARTIFACT_DATASET: "application/zip", ARTIFACT_REPORT: "application/json",
                ARTIFACT_DOCK_MAP: "image/png", "checkpoint.zip": "application/zip", "loss.png": "image/png",
-               "run.json": "application/json"}
+               "run.json": "application/json", "results.json": "application/json"}
 
 
 def dataset_zip(dataset_id: str) -> str:

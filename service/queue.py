@@ -36,8 +36,8 @@ TASK_AUGMENT_ASSEMBLE = "dockanywhere.augment.assemble"
 TASK_TRAIN = "dockanywhere.train"
 TASK_EVALUATE = "dockanywhere.evaluate"
 
-# the task that starts a job of each kind (evaluation jobs are not served yet)
-FIRST_TASK = {"augment": TASK_AUGMENT_START, "train": TASK_TRAIN}
+# the task that starts a job of each kind
+FIRST_TASK = {"augment": TASK_AUGMENT_START, "train": TASK_TRAIN, "evaluate": TASK_EVALUATE}
 
 ROUTES = {
     TASK_INSPECT: QUEUE_AUGMENT,

@@ -159,6 +159,12 @@ def _find_group_root(folder: Path) -> Path:
     raise UploadError("no zarr group found: expected .zgroup at the zip root or in one top-level folder")
 
 
+def extract_zip(zip_path: str | Path, dest_dir: str | Path, *, max_unzipped_bytes: int, max_entries: int) -> Path:
+    """Extract any zip (a checkpoint, say) into `dest_dir` with the same safety checks as uploads;
+    on failure nothing is left under `dest_dir`. Returns `dest_dir`."""
+    return _extract(Path(zip_path), Path(dest_dir), max_unzipped_bytes, max_entries, zarr_group=False)
+
+
 def extract_zarr_zip(zip_path: str | Path, dest_dir: str | Path, *, max_unzipped_bytes: int, max_entries: int) -> Path:
     """Extract an uploaded zipped zarr v2 group into `dest_dir` (which must not exist or be empty).
 
@@ -166,7 +172,10 @@ def extract_zarr_zip(zip_path: str | Path, dest_dir: str | Path, *, max_unzipped
     root, else `dest_dir/<folder>` for a single top-level folder (e.g. `mug.zarr/`) holding it. Raises
     UploadError for anything unsafe or unusable; on any failure nothing is left under `dest_dir`.
     """
-    zip_path, dest_dir = Path(zip_path), Path(dest_dir)
+    return _extract(Path(zip_path), Path(dest_dir), max_unzipped_bytes, max_entries, zarr_group=True)
+
+
+def _extract(zip_path: Path, dest_dir: Path, max_unzipped_bytes: int, max_entries: int, zarr_group: bool) -> Path:
     if dest_dir.exists() and (not dest_dir.is_dir() or any(dest_dir.iterdir())):
         raise FileExistsError(f"extraction target exists and is not an empty folder: {dest_dir}")
     _check_declared_size(zip_path, max_entries)
@@ -174,7 +183,7 @@ def extract_zarr_zip(zip_path: str | Path, dest_dir: str | Path, *, max_unzipped
     tmp = dest_dir.with_name(f".{dest_dir.name}.{uuid.uuid4().hex}.extracting")
     try:
         _extract_all(zip_path, tmp, max_unzipped_bytes=max_unzipped_bytes, max_entries=max_entries)
-        root = _find_group_root(tmp)
+        root = _find_group_root(tmp) if zarr_group else tmp
         if dest_dir.exists():
             dest_dir.rmdir()
         os.rename(tmp, dest_dir)

@@ -21,6 +21,7 @@ from dockanywhere.service.queue import (
     TASK_AUGMENT_ASSEMBLE,
     TASK_AUGMENT_PART,
     TASK_AUGMENT_START,
+    TASK_EVALUATE,
     TASK_INSPECT,
     TASK_TRAIN,
 )
@@ -30,6 +31,7 @@ from dockanywhere.service.uploads import UploadError
 from .app import app
 from .context import JobCancelled, get_context
 from .jobs import augment as augment_job
+from .jobs import evaluate as evaluate_job
 from .jobs import inspect as inspect_job
 from .jobs import train as train_job
 
@@ -88,6 +90,11 @@ def augment_assemble(self, job_id: str) -> Any:
 @app.task(name=TASK_TRAIN, bind=True, max_retries=MAX_RETRIES)
 def train(self, job_id: str) -> Any:
     return _run_step(self, job_id, lambda: train_job.run(get_context(), job_id))
+
+
+@app.task(name=TASK_EVALUATE, bind=True, max_retries=MAX_RETRIES)
+def evaluate(self, job_id: str) -> Any:
+    return _run_step(self, job_id, lambda: evaluate_job.run(get_context(), job_id))
 
 
 @app.task(name=TASK_INSPECT, bind=True, max_retries=MAX_RETRIES)

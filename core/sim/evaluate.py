@@ -154,7 +154,13 @@ def evaluate(policy_factory: Callable[[EpisodeContext], Policy], task: str, dock
     if own:
         env = make_env(task, camera=camera, obs_mode=OBS_RGB if rgb else OBS_XYZ)
     try:
-        attrs = attrs or contract_attrs(spec, camera_params(env))
+        native = contract_attrs(spec, camera_params(env), attrs.rotation if attrs else "rot6d")
+        if attrs is not None and (attrs.state.to_dict(), attrs.action.to_dict()) != (
+                native.state.to_dict(), native.action.to_dict()):
+            raise ValueError(f"the policy's state/action columns ({attrs.state.to_dict()} / {attrs.action.to_dict()}) "
+                             f"are not ManiSkill's ({native.state.to_dict()} / {native.action.to_dict()}): train "
+                             "it on data recorded with `dockanywhere sim record`")
+        attrs = attrs or native
         observer = Observer(env, attrs, num_points, workspace or Workspace(), rgb)
         rows = []
         for dock, dock_seeds in plan.items():

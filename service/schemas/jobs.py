@@ -115,12 +115,16 @@ class TrainJobCreate(BaseModel):
 
 
 class EvaluateJobCreate(BaseModel):
+    """Evaluate a succeeded train job's checkpoint closed loop in ManiSkill at ``docks`` (world
+    ``[x m, y m, yaw rad]`` base poses), ``episodes`` seeded scenes per dock from ``seed``."""
+
     model_config = ConfigDict(extra="forbid")
     checkpoint_job_id: Annotated[str, Field(min_length=1, max_length=64)]
-    task: str = "PickCube-v1"
+    task: Literal["PickCube-v1", "StackCube-v1", "PushCube-v1", "PullCube-v1", "LiftPegUpright-v1",
+                  "PegInsertionSide-v1"] = "PickCube-v1"
     docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=100)]
     episodes: Int(ge=1, le=1000) = 10
-    seed: Int(ge=0) = 0
+    seed: Int(ge=0, le=2**31 - 1) = 0
 
 
 class JobAccepted(BaseModel):

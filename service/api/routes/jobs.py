@@ -74,9 +74,6 @@ def create_augment_job(body: AugmentJobCreate, state: StateDep, owner: OwnerDep)
     return JobAccepted(id=job.id, state=job.state)
 
 
-_NOT_YET = {501: error("this job kind is not available yet")}
-
-
 @router.post("/train", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
              responses={404: error("no such dataset or augment job"),
                         409: error("the augment job has not succeeded")})
@@ -94,14 +91,17 @@ def create_train_job(body: TrainJobCreate, state: StateDep, owner: OwnerDep) -> 
     return JobAccepted(id=job.id, state=job.state)
 
 
-_NOT_YET = {501: error("this job kind is not available yet")}
-
-
-@router.post("/evaluate", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted, responses=_NOT_YET)
+@router.post("/evaluate", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
+             responses={404: error("no such train job"), 409: error("the train job has not succeeded")})
 def create_evaluate_job(body: EvaluateJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
-    """Evaluate a checkpoint in ManiSkill (queue ``sim``). Not available in this version: 501."""
-    raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, "evaluation jobs are not available in this version yet "
-                                                         "(ManiSkill evaluation arrives with issue 4)")
+    """Evaluate a train job's checkpoint in ManiSkill (queue ``sim``); ``results.json`` is its success table."""
+    source = _job(state, owner, body.checkpoint_job_id)
+    if source.kind != "train" or source.state != "succeeded":
+        raise HTTPException(status.HTTP_409_CONFLICT, f"job {source.id} is a {source.state} {source.kind} job; "
+                                                      "evaluation needs a succeeded train job")
+    job = state.records.create_job(owner, "evaluate", body.model_dump(mode="json"))
+    enqueue(state, job)
+    return JobAccepted(id=job.id, state=job.state)
 
 
 @router.get("", response_model=JobList)

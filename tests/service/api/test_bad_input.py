@@ -179,7 +179,7 @@ def test_auth_required(stack):
     assert r.status_code == 401
 
 
-def test_train_requests_and_evaluate_not_yet(stack, dataset_id):
+def test_bad_train_and_evaluate_requests(stack, dataset_id):
     with stack.client() as c:
         r = c.post("/v1/jobs/train", json={"dataset_id": dataset_id, "augment_job_id": "x"})
         assert r.status_code == 422 and "not both" in _detail(r)
@@ -191,4 +191,8 @@ def test_train_requests_and_evaluate_not_yet(stack, dataset_id):
         r = c.post("/v1/jobs/train", json={"dataset_id": dataset_id, "epochs": "3"})
         assert r.status_code == 422
         r = c.post("/v1/jobs/evaluate", json={"checkpoint_job_id": "x", "docks": [[0, 0, 0]]})
-        assert r.status_code == 501 and "not available" in _detail(r)
+        assert r.status_code == 404 and "x" in _detail(r)
+        r = c.post("/v1/jobs/evaluate", json={"checkpoint_job_id": queued, "docks": [[0, 0, 0]]})
+        assert r.status_code == 409 and "succeeded train job" in _detail(r)
+        r = c.post("/v1/jobs/evaluate", json={"checkpoint_job_id": queued, "docks": [[0, 0, 0]], "task": "Doom"})
+        assert r.status_code == 422

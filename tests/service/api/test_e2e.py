@@ -101,19 +101,26 @@ def test_one_machine_default_streams_artifacts(tmp_path, make_stack):
     assert len(report["episodes"]) == len(np.asarray(want["meta/episode_ends"]))
 
 
-def test_train_job_on_an_augment_job_gives_a_loadable_checkpoint(tmp_path, make_stack):
-    """augment -> train (queue "train") -> checkpoint.zip that loads and acts."""
+def test_augment_train_evaluate_chain(tmp_path, make_stack):
+    """sim-recorded demo -> augment -> train (queue "train") -> a checkpoint that loads and acts
+    -> evaluate it closed loop in ManiSkill (queue "sim") at a dock it never saw."""
+    import pytest
+
+    pytest.importorskip("mani_skill", reason="the simulator is installed by scripts/setup_sim.sh")
     import torch
+    from dockanywhere.core.sim.record import record
     from dockanywhere.core.training import load_policy
 
+    rec = record("PickCube-v1", 1, 3, tmp_path / "pick.zarr")
+    assert rec["complete"]
     stack = make_stack(None)
     stack.start_api()
     stack.start_worker()
     with stack.client() as c:
-        ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
-        aug = wait_job(c, c.post("/v1/jobs/augment", json={"dataset_id": ds["id"], "sample": {"count": 1},
-                                                           "episodes": [0]}).json()["id"])
-        assert aug["state"] == "succeeded", stack.log_tail()
+        ds = upload(c, zip_dataset(tmp_path / "pick.zarr", tmp_path / "pick.zip"), describe=None).json()
+        aug = wait_job(c, c.post("/v1/jobs/augment", json={
+            "dataset_id": ds["id"], "sample": {"count": 1}, "options": {"scale_frames": True}}).json()["id"])
+        assert aug["state"] == "succeeded", (aug, stack.log_tail())
         r = c.post("/v1/jobs/train", json={"augment_job_id": aug["id"], "epochs": 1, "batch_size": 16,
                                            "num_points": 64})
         assert r.status_code == 202, r.text
@@ -123,12 +130,22 @@ def test_train_job_on_an_augment_job_gives_a_loadable_checkpoint(tmp_path, make_
         names = {a["name"] for a in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
         assert names == {"checkpoint.zip", "loss.png", "run.json"}
         (tmp_path / "ckpt.zip").write_bytes(c.get(f"/v1/jobs/{job['id']}/artifacts/checkpoint.zip").content)
-    with zipfile.ZipFile(tmp_path / "ckpt.zip") as z:
-        z.extractall(tmp_path / "ckpt")
-    policy = load_policy(tmp_path / "ckpt", device="cpu")
-    src = zarr.open(str(MUG), "r")
-    obs = {"point_cloud": torch.from_numpy(src["data/point_cloud"][:2, :64, :3][None]),
-           "agent_pos": torch.from_numpy(src["data/state"][:2][None])}
-    act = policy.predict_action(obs)["action"]
-    assert act.shape == (1, policy.config.n_action_steps, src["data/action"].shape[1])
-    assert torch.isfinite(act).all()
+        with zipfile.ZipFile(tmp_path / "ckpt.zip") as z:
+            z.extractall(tmp_path / "ckpt")
+        policy = load_policy(tmp_path / "ckpt", device="cpu")
+        src = zarr.open(str(tmp_path / "pick.zarr"), "r")
+        obs = {"point_cloud": torch.from_numpy(src["data/point_cloud"][:2, :64, :3][None]),
+               "agent_pos": torch.from_numpy(src["data/state"][:2][None])}
+        act = policy.predict_action(obs)["action"]
+        assert act.shape == (1, policy.config.n_action_steps, src["data/action"].shape[1])
+        assert torch.isfinite(act).all()
+
+        r = c.post("/v1/jobs/evaluate", json={"checkpoint_job_id": job["id"], "task": "PickCube-v1",
+                                              "docks": [[-0.6, 0.05, 0.1]], "episodes": 1, "seed": 7})
+        assert r.status_code == 202, r.text
+        ev = wait_job(c, r.json()["id"], timeout_s=300)
+        assert ev["state"] == "succeeded", (ev, stack.log_tail())
+        table = c.get(f"/v1/jobs/{ev['id']}/artifacts/results.json").json()
+        assert table["task"] == "PickCube-v1" and table["seeds"] == [7]
+        assert table["docks"][0]["dock"] == [-0.6, 0.05, 0.1] and table["overall"]["episodes"] == 1
+        assert ev["result"]["overall"] == table["overall"]

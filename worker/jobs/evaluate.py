@@ -1,0 +1,58 @@
+"""An evaluate job: a train job's DP3 checkpoint, closed loop in ManiSkill at the given docks.
+
+Artifact: ``results.json`` (the success table: per dock, overall, the seeds used).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from pathlib import Path
+
+from dockanywhere.core.sim.dp3_policy import dp3_factory
+from dockanywhere.core.sim.evaluate import evaluate
+from dockanywhere.service import keys
+from dockanywhere.service.uploads import extract_zip
+
+from ..context import JobCancelled, WorkerContext
+from .augment import _active_job
+from .train import ARTIFACT_CHECKPOINT
+
+ARTIFACT_RESULTS = "results.json"
+
+
+def _checkpoint(ctx: WorkerContext, train_job_id: str) -> Path:
+    """The train job's unpacked checkpoint, cached (renamed into place whole)."""
+    final = ctx.cache_dir / "checkpoints" / train_job_id
+    if not final.exists():
+        final.parent.mkdir(parents=True, exist_ok=True)
+        with ctx.scratch() as tmp:
+            tmp = Path(tmp)
+            ctx.store.download_file(keys.artifact(train_job_id, ARTIFACT_CHECKPOINT), tmp / "c.zip")
+            extract_zip(tmp / "c.zip", tmp / "x", max_unzipped_bytes=ctx.settings.max_unzipped_bytes,
+                        max_entries=ctx.settings.max_zip_entries)
+            with contextlib.suppress(OSError):  # another process got there first: use theirs
+                (tmp / "x").rename(final)
+    return final
+
+
+def run(ctx: WorkerContext, job_id: str) -> dict:
+    job = _active_job(ctx, job_id)
+    key = keys.artifact(job_id, ARTIFACT_RESULTS)
+    if not ctx.store.exists(key):
+        if not ctx.records.mark_running(job_id):
+            raise JobCancelled(f"job {job_id} is no longer active")
+        p = job.params
+        ctx.records.update_progress(job_id, 0.05, "loading the policy")
+        factory, attrs, n = dp3_factory(_checkpoint(ctx, p["checkpoint_job_id"]), device="cpu")
+        ctx.records.update_progress(job_id, 0.1, f"evaluating at {len(p['docks'])} docks")
+        table = evaluate(factory, p["task"], p["docks"], p["episodes"], p["seed"], attrs=attrs, num_points=n)
+        with ctx.scratch() as tmp:
+            (Path(tmp) / ARTIFACT_RESULTS).write_text(json.dumps(table, indent=1))
+            ctx.store.put_file(key, Path(tmp) / ARTIFACT_RESULTS)
+    with ctx.store.open_read(key) as f:
+        table = json.loads(f.read())
+    result = {"overall": table["overall"], "seeds": table["seeds"], "artifacts": [ARTIFACT_RESULTS]}
+    ctx.records.mark_succeeded(job_id, result)
+    return result
+
