@@ -15,7 +15,8 @@ for task in PickCube-v1 StackCube-v1; do
       --overwrite --no-progress
   .venv/bin/python ../shared/tools/check_dataset.py "$d/aug.zarr" --source "$d/source.zarr" --report "$d/aug_report.json" \
       | tail -1 > "$d/check.txt" || true  # failures are listed in the summary
-  .venv/bin/dockanywhere sim replay "$d/source.zarr" --task "$task" --report "$d/replay_source.json" > /dev/null
+  [ -f "$d/replay_source.json" ] || .venv/bin/dockanywhere sim replay "$d/source.zarr" --task "$task" \
+      --report "$d/replay_source.json" > /dev/null
   .venv/bin/dockanywhere sim replay "$d/aug.zarr" --task "$task" --report "$d/replay_aug.json" > /dev/null
   .venv/bin/python - "$d" "$task" <<'PY'
 import json, sys

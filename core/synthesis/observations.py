@@ -10,7 +10,9 @@ copied verbatim (their ``dT`` is the identity by construction).
 Link-wise mode, when the source records joint positions: each robot point
 moves with the arm link it belongs to, by ``L'_l(i) @ inv(L_l(t))`` where
 ``L_l`` are that link's world poses along the source and replanned joint
-paths; held objects still follow the end effector.
+paths, in every frame, skills included (the base moved, so the arm stands
+elsewhere even where the hand repeats the source); held objects still follow
+the end effector.
 """
 
 from __future__ import annotations
@@ -59,6 +61,23 @@ def _linkwise_points(robot, joint_src: np.ndarray, joint_new: np.ndarray, source
     return np.einsum("mij,mj->mi", T[:, :3, :3], xyz) + T[:, :3, 3]
 
 
+def _observed_joints(robot, new_ee: np.ndarray, dock, source_joints: np.ndarray, planned: np.ndarray) -> np.ndarray:
+    """The arm as the new observations show it: per frame, IK of the new end-effector *state*
+    ``(T', 4, 4)`` world, seeded with that frame's recorded joints ``source_joints (T', dof)``.
+
+    The recorded joints are where the arm was (its state, which lags the commanded target), so the
+    state is the pose to solve for; seeding with them picks the solution nearest the source's own
+    arm (at the source dock it returns the recorded joints). Frames without a solution keep the
+    planned joints ``(T', dof)``.
+    """
+    out = np.array(planned, dtype=np.float64)
+    for t in range(len(new_ee)):
+        res = robot.ik(new_ee[t], dock, source_joints[t], pos_tol=1e-4, rot_tol=1e-3, restarts=0)
+        if res.ok:
+            out[t] = res.q
+    return out
+
+
 def synthesize(episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, *, robot=None,
                source_dock=None, dock=None) -> SyntheticEpisode:
     """Build the new episode's observations and actions.
@@ -76,23 +95,34 @@ def synthesize(episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, *, 
     src_action = episode.action[src]
     moving = parsed.masks.moving[src] & ~skill[:, None]
     labels = parsed.masks.labels[src]
-    # Only the moving points of motion frames change: gather them instead of
-    # transforming (and then discarding) every point of every frame.
+    linkwise = episode.joint_pos is not None and robot is not None
+    if linkwise:
+        # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
+        # arm points move with their links in every frame (the hand's own motion is ~0 in skills).
+        arm = parsed.masks.moving[src] & (labels == LABEL_ROBOT)
+        moving |= arm
+    # Only the moving points change: gather them instead of transforming (and then
+    # discarding) every point of every frame.
     f, n = np.nonzero(moving)
     xyz = pc[f, n, :3].astype(np.float64)  # (M, 3)
     moved = np.einsum("mij,mj->mi", dT[f, :3, :3], xyz) + dT[f, :3, 3]
-    if episode.joint_pos is not None and robot is not None:
-        arm = labels[f, n] == LABEL_ROBOT  # held objects still follow the end effector
-        if arm.any():
-            moved[arm] = _linkwise_points(robot, episode.joint_pos[src], gen.joints, source_dock, dock,
-                                          f[arm], xyz[arm])
+    new_ee = dT @ parsed.ee_poses[src]
+    joint_pos = None
+    if linkwise:
+        joint_pos = _observed_joints(robot, new_ee, dock, episode.joint_pos[src], gen.joints)
+        sel = arm[f, n]  # held objects still follow the end effector
+        if sel.any():
+            moved[sel] = _linkwise_points(robot, episode.joint_pos[src], joint_pos, source_dock, dock,
+                                          f[sel], xyz[sel])
     pc[f, n, :3] = moved.astype(np.float32)
     state_src = episode.state[src]
-    new_ee = dT @ parsed.ee_poses[src]
     state = attrs.state.with_poses(state_src, new_ee, attrs.rotation)
     action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation)
-    # Skill frames are the source's, bit for bit (their points were never touched).
+    # Skill frames' actions and states are the source's, bit for bit; so are their points in rigid
+    # mode (in link-wise mode only the arm's points moved).
     state[skill] = state_src[skill]
     action[skill] = src_action[skill]
-    joint_pos = gen.joints.astype(np.float32) if episode.joint_pos is not None else None
+    if joint_pos is None and episode.joint_pos is not None:
+        joint_pos = gen.joints
+    joint_pos = None if joint_pos is None else joint_pos.astype(np.float32)
     return SyntheticEpisode(pc, state.astype(np.float32), action.astype(np.float32), labels, joint_pos)
