@@ -115,3 +115,31 @@ def test_evaluate_scripted_and_replay_policies(recorded, env):
     table = evaluate(ReplayPolicy.factory(src), TASK, list(cases), 0, 0, cases={(-0.615, 0.0, 0.0): [1]},
                      attrs=src.attrs, env=env)
     assert table["docks"][0]["per_episode"] == [True]
+
+
+def test_linkwise_editing_beats_the_rigid_edit(recorded, env, tmp_path):
+    """With recorded joints each arm link's points follow that link: the synthesized robot points sit
+    much closer to what the simulator renders at the new dock than the paper's rigid edit puts them."""
+    out, _ = recorded
+    cfg = AugmentConfig(sample=SampleSpec(count=1, seed=3), actions=ActionConfig(scale_frames=True), episodes=(0,))
+    src = open_dataset(out)
+    augment(src, tmp_path / "linkwise.zarr", cfg, progress=False)
+    rigid = tmp_path / "rigid.zarr"
+    augment(_without_joints(src, tmp_path / "nojoints.zarr"), rigid, cfg, progress=False)
+    errs = {}
+    for name in ("linkwise", "rigid"):
+        rep = replay(tmp_path / f"{name}.zarr", TASK, env=env)
+        assert rep["overall"]["success"] == 1
+        errs[name] = rep["overall"]["accuracy_mm"]["robot"]["median"]
+    assert errs["linkwise"] < 0.7 * errs["rigid"], errs
+    assert errs["linkwise"] < 8.0, errs
+
+
+def _without_joints(src, path):
+    from dockanywhere.core.dataset import DatasetWriter
+
+    with DatasetWriter(path, src.attrs) as w:
+        for ep in src:
+            w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose, point_label=ep.point_label,
+                          env_seed=ep.env_seed)
+    return open_dataset(path)
