@@ -42,6 +42,12 @@ def _active_job(ctx: WorkerContext, job_id: str):
     return job
 
 
+def claim(ctx: WorkerContext, job_id: str) -> None:
+    """queued/running -> running (one more attempt); JobCancelled when the job stopped meanwhile."""
+    if not ctx.records.mark_running(job_id):
+        raise JobCancelled(f"job {job_id} is no longer active")
+
+
 def _episodes(job) -> list[int]:
     """Source episodes of the job in order; part i works on the i-th."""
     chosen = job.params.get("episodes")
@@ -51,8 +57,7 @@ def _episodes(job) -> list[int]:
 def start(ctx: WorkerContext, job_id: str, send) -> int:
     """Mark the job running and queue its parts that are not done yet; returns how many were queued."""
     job = _active_job(ctx, job_id)
-    if not ctx.records.mark_running(job_id):
-        raise JobCancelled(f"job {job_id} is no longer active")
+    claim(ctx, job_id)
     done = ctx.records.parts_done(job_id)
     todo = [p for p in range(job.parts_total) if p not in done]
     ctx.records.update_progress(job_id, len(done) / job.parts_total * (1 - ASSEMBLE_SHARE), "augment")

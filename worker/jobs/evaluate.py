@@ -14,8 +14,8 @@ from dockanywhere.core.sim.evaluate import evaluate
 from dockanywhere.service import keys
 from dockanywhere.service.uploads import extract_zip
 
-from ..context import JobCancelled, WorkerContext
-from .augment import _active_job
+from ..context import WorkerContext
+from .augment import _active_job, claim
 from .train import ARTIFACT_CHECKPOINT
 
 ARTIFACT_RESULTS = "results.json"
@@ -40,8 +40,7 @@ def run(ctx: WorkerContext, job_id: str) -> dict:
     job = _active_job(ctx, job_id)
     key = keys.artifact(job_id, ARTIFACT_RESULTS)
     if not ctx.store.exists(key):
-        if not ctx.records.mark_running(job_id):
-            raise JobCancelled(f"job {job_id} is no longer active")
+        claim(ctx, job_id)
         p = job.params
         ctx.records.update_progress(job_id, 0.05, "loading the policy")
         factory, attrs, n = dp3_factory(_checkpoint(ctx, p["checkpoint_job_id"]), device="cpu")

@@ -16,8 +16,8 @@ from dockanywhere.core.training import train
 from dockanywhere.service import keys
 from dockanywhere.service.uploads import extract_zarr_zip, zip_directory
 
-from ..context import JobCancelled, WorkerContext
-from .augment import _active_job, _Throttle
+from ..context import WorkerContext
+from .augment import _active_job, _Throttle, claim
 
 ARTIFACT_CHECKPOINT = "checkpoint.zip"
 ARTIFACT_LOSS = "loss.png"
@@ -49,8 +49,7 @@ def run(ctx: WorkerContext, job_id: str) -> dict:
     job = _active_job(ctx, job_id)
     run_key = keys.artifact(job_id, ARTIFACT_RUN)
     if not ctx.store.exists(run_key):
-        if not ctx.records.mark_running(job_id):
-            raise JobCancelled(f"job {job_id} is no longer active")
+        claim(ctx, job_id)
         p = job.params
         data, describe = _training_data(ctx, p)
         run_dir = ctx.cache_dir / "runs" / job_id

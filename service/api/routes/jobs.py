@@ -68,10 +68,7 @@ def create_augment_job(body: AugmentJobCreate, state: StateDep, owner: OwnerDep)
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"episodes: {bad[0]} is out of range "
                                                                    f"(the dataset has {n} episodes)")
     parts = len(body.episodes) if body.episodes else n
-    job = state.records.create_job(owner, "augment", {"dataset_id": ds.id, "request": body.core_request()},
-                                   parts_total=parts)
-    enqueue(state, job)
-    return JobAccepted(id=job.id, state=job.state)
+    return _accept(state, owner, "augment", {"dataset_id": ds.id, "request": body.core_request()}, parts)
 
 
 @router.post("/train", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
@@ -82,24 +79,29 @@ def create_train_job(body: TrainJobCreate, state: StateDep, owner: OwnerDep) -> 
     if body.dataset_id is not None and state.records.get_dataset(owner, body.dataset_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"dataset {body.dataset_id} not found")
     if body.augment_job_id is not None:
-        source = _job(state, owner, body.augment_job_id)
-        if source.kind != "augment" or source.state != "succeeded":
-            raise HTTPException(status.HTTP_409_CONFLICT, f"job {source.id} is a {source.state} {source.kind} job; "
-                                                          "training needs a succeeded augment job")
-    job = state.records.create_job(owner, "train", body.model_dump(mode="json"))
-    enqueue(state, job)
-    return JobAccepted(id=job.id, state=job.state)
+        _succeeded(state, owner, body.augment_job_id, "augment")
+    return _accept(state, owner, "train", body.model_dump(mode="json"))
 
 
 @router.post("/evaluate", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
              responses={404: error("no such train job"), 409: error("the train job has not succeeded")})
 def create_evaluate_job(body: EvaluateJobCreate, state: StateDep, owner: OwnerDep) -> JobAccepted:
     """Evaluate a train job's checkpoint in ManiSkill (queue ``sim``); ``results.json`` is its success table."""
-    source = _job(state, owner, body.checkpoint_job_id)
-    if source.kind != "train" or source.state != "succeeded":
+    _succeeded(state, owner, body.checkpoint_job_id, "train")
+    return _accept(state, owner, "evaluate", body.model_dump(mode="json"))
+
+
+def _succeeded(state: AppState, owner: str, job_id: str, kind: str) -> JobRecord:
+    """The caller's job ``job_id``, which must be a succeeded ``kind`` job (404 / 409 otherwise)."""
+    source = _job(state, owner, job_id)
+    if source.kind != kind or source.state != "succeeded":
         raise HTTPException(status.HTTP_409_CONFLICT, f"job {source.id} is a {source.state} {source.kind} job; "
-                                                      "evaluation needs a succeeded train job")
-    job = state.records.create_job(owner, "evaluate", body.model_dump(mode="json"))
+                                                      f"this needs a succeeded {kind} job")
+    return source
+
+
+def _accept(state: AppState, owner: str, kind: str, params: dict, parts: int = 1) -> JobAccepted:
+    job = state.records.create_job(owner, kind, params, parts_total=parts)
     enqueue(state, job)
     return JobAccepted(id=job.id, state=job.state)
 
