@@ -3,7 +3,7 @@
 # packages included) into .venv, then run the main job on the bundled sample.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SHARED="${DOCKANYWHERE_SHARED:-$(cd .. && pwd)/shared}"
+SHARED="${DOCKANYWHERE_SHARED:-/work/shared}"
 
 SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
 # libusb: open3d links it; chromium + chromium-driver: the status page's browser test;

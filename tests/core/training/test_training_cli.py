@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +13,7 @@ from dockanywhere.core.cli import main
 
 torch.set_num_threads(1)
 
-DEMOGEN = Path("/work/shared/data/demogen")
+DEMOGEN = Path(os.environ.get("DOCKANYWHERE_SHARED", "/work/shared")) / "data" / "demogen"
 SPEC = Path(__file__).resolve().parents[2] / "data" / "demogen" / "mug.yaml"
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from dockanywhere.core.training import (
     window_indices,
 )
 
-DEMOGEN = Path("/work/shared/data/demogen")
+DEMOGEN = Path(os.environ.get("DOCKANYWHERE_SHARED", "/work/shared")) / "data" / "demogen"
 SPECS = Path(__file__).resolve().parents[2] / "data" / "demogen"
 
 
