@@ -63,8 +63,9 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scale-frames", action="store_true", help="scale motion frame counts with path length")
     g.add_argument("--planner", default="RRTConnect")
     g.add_argument("--episodes", type=_ints, help="only these source episodes")
-    g.add_argument("--workers", type=int, default=1,
-                   help="augment this many source episodes at once in separate processes (same output)")
+    g.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="source episodes augmented at once in forked processes (default: one per CPU core; "
+                        "the output is the same for any number)")
 
 
 def build_parser(extensions=()) -> argparse.ArgumentParser:

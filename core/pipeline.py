@@ -159,7 +159,10 @@ class EpisodeAugmenter:
         (frames without a solution are left out)."""
         if self.episode.joint_pos is not None:
             return np.asarray(self.episode.joint_pos, dtype=np.float64)
-        q, ok = self.robot.ik_trajectory(self.parsed.action_poses, self.source_dock, self.robot.neutral)
+        # every other frame (and the last): neighbouring frames' spheres overlap, the clearance
+        # covers the gap, and IK is most of the cost of parsing
+        take = np.unique(np.r_[np.arange(0, len(self.parsed.action_poses), 2), len(self.parsed.action_poses) - 1])
+        q, ok = self.robot.ik_trajectory(self.parsed.action_poses[take], self.source_dock, self.robot.neutral)
         return q[ok]
 
     def try_dock(self, dock: np.ndarray) -> Accepted:
@@ -236,18 +239,22 @@ class EpisodeAugmenter:
                        "detail": f"accepted {got} of {want} docks after {tried} proposals (budget {tried})"})
 
 
-def _swept(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, chunk: int = 16) -> np.ndarray:
+def _swept(points: np.ndarray, centres: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Which points lie inside any sphere of any frame.
 
     points ``(N, 3)``; centres ``(F, S, 3)`` world m; radius ``(S,)`` m. Returns ``(N,) bool``.
-    Frames go in chunks so the distance block stays small.
+    One ball query per sphere on a kd-tree of the points (C loops, no distance matrix).
     """
+    from scipy.spatial import cKDTree
+
     inside = np.zeros(len(points), dtype=bool)
-    for f in range(0, len(centres), chunk):
-        c = centres[f:f + chunk].reshape(-1, 3)
-        r = np.tile(radius, min(chunk, len(centres) - f))
-        d2 = ((points[:, None, :] - c[None]) ** 2).sum(axis=2)
-        inside |= (d2 < r[None] ** 2).any(axis=1)
+    if not len(points):
+        return inside
+    hits = cKDTree(points).query_ball_point(centres.reshape(-1, 3), r=np.tile(radius, len(centres)),
+                                            return_sorted=False)
+    idx = [h for h in hits if h]
+    if idx:
+        inside[np.unique(np.concatenate(idx))] = True
     return inside
 
 

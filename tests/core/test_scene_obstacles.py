@@ -22,8 +22,9 @@ def test_source_motion_is_free_at_its_own_dock(name):
     robot = RobotModel.from_config(robot_config_from_attrs(src.attrs))
     for i in range(src.num_episodes):
         aug = EpisodeAugmenter(src, i, cfg, robot, Timer())
-        q = aug._source_joints()
-        assert len(q) == len(aug.parsed.action_poses)  # IK reaches every source target at the source dock
+        # every frame, also those the swept volume skipped
+        q, ok = robot.ik_trajectory(aug.parsed.action_poses, aug.source_dock, robot.neutral)
+        assert ok.all()  # IK reaches every source target at the source dock
         checker = CollisionChecker(robot, aug.source_dock, aug.scene, margin=cfg.collision_margin)
         assert checker.valid_batch(q).all(), f"{name} episode {i}: {checker.why_invalid(q[~checker.valid_batch(q)][0])}"
         assert len(aug.scene.points) > 50  # the objects are still obstacles
