@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 
 def _dock(text: str) -> tuple[float, float, float]:
@@ -57,6 +58,14 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--episodes", type=int, default=5)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--report", help="write the JSON table here")
+    r = sub.add_parser("picture", help="one frame: source vs synthesized vs rendered cloud (PNG)")
+    r.add_argument("source")
+    r.add_argument("augmented")
+    r.add_argument("report", help="the augment report")
+    r.add_argument("--task", required=True)
+    r.add_argument("--episode", type=int, default=0, help="output episode")
+    r.add_argument("--frame", type=int, help="output frame (default: the middle of its first skill)")
+    r.add_argument("--out", required=True)
     p.set_defaults(command="sim")
     return p
 
@@ -104,8 +113,20 @@ def _eval(args) -> dict:
                     num_points=src.num_points, rgb=src.channels == 6, report=args.report)
 
 
+def _picture(args) -> dict:
+    from .picture import plot_three
+
+    report = json.loads(Path(args.report).read_text())
+    if not 0 <= args.episode < len(report["episodes"]):
+        raise ValueError(f"--episode: the report has {len(report['episodes'])} episodes")
+    ep = report["episodes"][args.episode] | {"index": args.episode}
+    skill = next(s for s in ep["segments"] if s["kind"] == "skill")
+    frame = args.frame if args.frame is not None else sum(skill["output"]) // 2
+    return {"picture": str(plot_three(args.source, args.augmented, ep, frame, args.task, args.out)), "frame": frame}
+
+
 def run(args) -> int:
     """Handler for ``dockanywhere sim ...``: prints a JSON summary, returns the exit code."""
-    out = {"record": _record, "replay": _replay, "eval": _eval}[args.sim_command](args)
+    out = {"record": _record, "replay": _replay, "eval": _eval, "picture": _picture}[args.sim_command](args)
     print(json.dumps(out, indent=1))
     return 0
