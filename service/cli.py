@@ -50,7 +50,9 @@ def cmd_serve(args) -> int:
     if not settings.api_tokens:
         raise ValueError("no API tokens: set DOCKANYWHERE_API_TOKENS=token1,token2")
     worker = args.worker if args.worker is not None else settings.redis_url is None
-    proc = subprocess.Popen(worker_command(args.concurrency)) if worker else None
+    # The worker beside the API runs at a lower CPU priority: on a small machine its imports and
+    # planning would otherwise stall the API's answers to pollers (p99 latency).
+    proc = subprocess.Popen(["nice", "-n", "10", *worker_command(args.concurrency)]) if worker else None
     try:
         uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
                     access_log=args.access_log)
