@@ -18,7 +18,7 @@ from .dataset import BackgroundWriter, DatasetWriter, SourceDataset
 from .pipeline import AugmentConfig, augment
 
 
-def _copy_times(source: SourceDataset, out: Path, episodes: list[int]) -> list[float]:
+def _copy_time(source: SourceDataset, out: Path, episodes: list[int]) -> float:
     """Wall seconds per copied episode through the same reader and background writer."""
     t0 = time.perf_counter()
     with BackgroundWriter(DatasetWriter(out, source.attrs)) as w:
@@ -26,7 +26,7 @@ def _copy_times(source: SourceDataset, out: Path, episodes: list[int]) -> list[f
             ep = source.episode(i)
             w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose, source_episode=i,
                           point_label=ep.point_label, joint_pos=ep.joint_pos, env_seed=ep.env_seed)
-    return [(time.perf_counter() - t0) / len(episodes)] * len(episodes)
+    return (time.perf_counter() - t0) / len(episodes)
 
 
 def _per_output(report: dict) -> tuple[list[float], dict[str, list[float]]]:
@@ -74,7 +74,7 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3, worker
                 stages.setdefault(k, []).extend(v)
             accepted += len(report["episodes"])
             rejected += sum(1 for x in report["rejected"] if x["reason"] != "budget")
-            copies += _copy_times(source, Path(tmp) / f"copy{r}.zarr", episodes)
+            copies.append(_copy_time(source, Path(tmp) / f"copy{r}.zarr", episodes))
     ms = np.asarray(totals)
     copy_ms = np.asarray(copies) * 1000
     return {

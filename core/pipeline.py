@@ -21,7 +21,7 @@ from . import frames
 from .dataset import BackgroundWriter, DatasetError, DatasetWriter, SourceDataset
 from .docks.feasibility import BUDGET, PLANNING, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
 from .docks.proposals import SampleSpec, sample_docks
-from .parallel import pooled_results, run_source_episode
+from .parallel import augment_in_child, open_pool
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .synthesis.actions import SKILL, ActionConfig, GeneratedActions, check_steps, generate_actions
@@ -117,6 +117,7 @@ class Accepted:
     actions: GeneratedActions
     checks: dict
     stages_s: dict
+    env_seed: int | None = None
 
 
 class EpisodeAugmenter:
@@ -182,7 +183,8 @@ class EpisodeAugmenter:
         checks = {}
         with self.timer("visibility"):
             checks[VISIBILITY] = self._visibility(syn, gen)
-        return Accepted(self.index, np.asarray(dock, dtype=np.float64), syn, gen, checks, self.timer.lap())
+        return Accepted(self.index, np.asarray(dock, dtype=np.float64), syn, gen, checks, self.timer.lap(),
+                        self.episode.env_seed)
 
     def _visibility(self, syn: SyntheticEpisode, gen: GeneratedActions) -> dict | str:
         camera = self.attrs.camera
@@ -237,6 +239,20 @@ class EpisodeAugmenter:
         if want is not None:
             on_result({"source_episode": self.index, "dock": None, "reason": BUDGET,
                        "detail": f"accepted {got} of {want} docks after {tried} proposals (budget {tried})"})
+
+
+def run_source_episode(source, index: int, cfg: AugmentConfig, robot: RobotModel, timer: Timer, *,
+                       on_result: Callable | None = None) -> tuple[dict, list]:
+    """Augment one source episode: its summary (``wall_ms`` included) and, unless ``on_result``
+    takes them as they are made, its results in order (``Accepted`` episodes and refusal dicts)."""
+    t0 = time.perf_counter()
+    aug = EpisodeAugmenter(source, index, cfg, robot, timer)
+    summary = aug.parsed.summary() | {"dock": _r(aug.source_dock),
+                                      "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()}}
+    results: list = []
+    aug.run(on_result or results.append)
+    summary["wall_ms"] = round((time.perf_counter() - t0) * 1000, 3)
+    return summary, results
 
 
 def _swept(points: np.ndarray, centres: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -323,7 +339,7 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
                 e = res.episode
                 writer.add_episode(e.point_cloud, e.state, e.action, base_pose=res.dock,
                                    source_episode=res.source_episode, point_label=e.point_label,
-                                   joint_pos=e.joint_pos, env_seed=source_env_seed)
+                                   joint_pos=e.joint_pos, env_seed=res.env_seed)
             report["episodes"].append(_episode_report(res, cursor, timer.last))
             cursor += len(e.state)
             bar.update(1)
@@ -337,33 +353,24 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
 
     pooled = workers > 1 and len(indices) > 1
     # the pool is forked before the writer thread exists (a fork copies no running thread)
-    batches = pooled_results(source, cfg, robot, indices, min(workers, len(indices))) if pooled else None
-    source_env_seed = None
-
-    def record(summary: dict) -> None:
-        nonlocal source_env_seed
-        source_env_seed = summary.pop("env_seed")
-        report["source_episodes"].append(summary)
-
+    pool = open_pool(source, cfg, robot, min(workers, len(indices))) if pooled else None
     try:
-        first = next(batches) if pooled else None
+        batches = pool.imap(augment_in_child, indices) if pooled else None
         writer = BackgroundWriter(DatasetWriter(out_path, attrs, overwrite=overwrite))
         with writer:
             t_prev = time.perf_counter()
-            for k, i in enumerate(indices):
+            for i in indices:
                 if pooled:
-                    summary, outputs, child_totals = first if k == 0 else next(batches)
-                    record(summary)
+                    summary, outputs, child_totals = next(batches)
                     for res in outputs:
                         on_result(res)
                     for stage, v in child_totals.items():
                         timer.total[stage] += v
                 else:  # streamed: each dock's episode is written (and progress reported) as it is made
-                    run_source_episode(source, i, cfg, robot, timer, on_result=on_result,
-                                       on_summary=record)
-                    summary = report["source_episodes"][-1]
+                    summary, _ = run_source_episode(source, i, cfg, robot, timer, on_result=on_result)
                 # the main thread's wall time per source episode (with a pool: the interval between them)
                 summary["interval_ms"] = round((time.perf_counter() - t_prev) * 1000, 3)
+                report["source_episodes"].append(summary)
                 t_prev = time.perf_counter()
             if not report["episodes"]:
                 if not allow_empty:
@@ -375,8 +382,8 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
         raise AugmentError(str(e)) from None
     finally:
         bar.close()
-        if pooled:
-            batches.close()  # stops the pool
+        if pool is not None:
+            pool.terminate()
     for ep, w in zip(report["episodes"], writer.write_seconds, strict=True):
         ep["stages_ms"]["write"] = round(w * 1000, 3)
         timer.total["write"] += w
@@ -388,17 +395,6 @@ def augment(source: SourceDataset, out_path: str | os.PathLike, cfg: AugmentConf
                              "reachability": "IK for every skill frame", "collision": "replanned with OMPL"}
     report["output"] = str(out_path) if report["episodes"] else None
     return report
-
-
-def _prime(it):
-    """Start a generator (so a pool it opens exists now) without losing its first item."""
-    first = next(it, None)
-
-    def rest():
-        if first is not None:
-            yield first
-        yield from it
-    return rest()
 
 
 def nothing_accepted(rejected: list[dict]) -> str:
