@@ -15,7 +15,6 @@ re-announces it. A redelivered message therefore rewrites nothing new.
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 from dockanywhere.core.dataset import open_dataset
@@ -25,27 +24,11 @@ from dockanywhere.core.request import augment_config_from_request
 from dockanywhere.core.viz.dock_map import plot_dock_map
 from dockanywhere.service import keys
 from dockanywhere.service.queue import TASK_AUGMENT_ASSEMBLE, TASK_AUGMENT_PART
-from dockanywhere.service.uploads import extract_zarr_zip, zip_directory
+from dockanywhere.service.uploads import zip_directory
 
-from ..context import JobCancelled, WorkerContext
+from ..context import Throttle, WorkerContext, active_job, claim
 
-PROGRESS_EVERY_S = 0.5
 ASSEMBLE_SHARE = 0.05  # of the progress bar
-
-
-def _active_job(ctx: WorkerContext, job_id: str):
-    job = ctx.records.get_job_any(job_id)
-    if job is None:
-        raise JobCancelled(f"job {job_id} does not exist")
-    if job.is_terminal:
-        raise JobCancelled(f"job {job_id} is {job.state}")
-    return job
-
-
-def claim(ctx: WorkerContext, job_id: str) -> None:
-    """queued/running -> running (one more attempt); JobCancelled when the job stopped meanwhile."""
-    if not ctx.records.mark_running(job_id):
-        raise JobCancelled(f"job {job_id} is no longer active")
 
 
 def _episodes(job) -> list[int]:
@@ -56,7 +39,7 @@ def _episodes(job) -> list[int]:
 
 def start(ctx: WorkerContext, job_id: str, send) -> int:
     """Mark the job running and queue its parts that are not done yet; returns how many were queued."""
-    job = _active_job(ctx, job_id)
+    job = active_job(ctx, job_id)
     claim(ctx, job_id)
     done = ctx.records.parts_done(job_id)
     todo = [p for p in range(job.parts_total) if p not in done]
@@ -68,23 +51,7 @@ def start(ctx: WorkerContext, job_id: str, send) -> int:
     return len(todo)
 
 
-class _Throttle:
-    """Passes progress on at most every PROGRESS_EVERY_S; raises JobCancelled when the
-    records say the job stopped (``report`` returned False)."""
-
-    def __init__(self, report, job_id: str) -> None:
-        self.report, self.job_id, self.last = report, job_id, 0.0
-
-    def __call__(self, fraction: float, stage: str) -> None:
-        now = time.monotonic()
-        if now - self.last < PROGRESS_EVERY_S and fraction < 1.0:
-            return
-        self.last = now
-        if not self.report(fraction, stage):
-            raise JobCancelled(f"job {self.job_id} stopped")
-
-
-def _part_progress(ctx: WorkerContext, job, part: int) -> _Throttle:
+def _part_progress(ctx: WorkerContext, job, part: int) -> Throttle:
     """The core's progress within one part, as the job's overall progress."""
     done = len(ctx.records.parts_done(job.id))
 
@@ -92,12 +59,12 @@ def _part_progress(ctx: WorkerContext, job, part: int) -> _Throttle:
         overall = (done + fraction) / job.parts_total * (1 - ASSEMBLE_SHARE)
         return ctx.records.update_progress(job.id, overall, f"{stage} part {part + 1}/{job.parts_total}")
 
-    return _Throttle(report, job.id)
+    return Throttle(report, job.id)
 
 
 def run_part(ctx: WorkerContext, job_id: str, part: int, send) -> bool:
     """Augment one source episode; returns True when this part was computed (False: already there)."""
-    job = _active_job(ctx, job_id)
+    job = active_job(ctx, job_id)
     computed = False
     if not ctx.store.exists(keys.part_report(job_id, part)):
         src_path, desc = ctx.source_dataset(job.params["dataset_id"])
@@ -133,7 +100,7 @@ def _result(report: dict) -> dict:
 
 def assemble(ctx: WorkerContext, job_id: str) -> dict:
     """Merge the parts and publish the artifacts; returns the job's result."""
-    job = _active_job(ctx, job_id)
+    job = active_job(ctx, job_id)
     report_key = keys.artifact(job_id, keys.ARTIFACT_REPORT)
     if not ctx.store.exists(report_key):
         ctx.records.update_progress(job_id, 1 - ASSEMBLE_SHARE, "assemble")
@@ -144,9 +111,7 @@ def assemble(ctx: WorkerContext, job_id: str) -> dict:
                 report = _read_json(ctx, keys.part_report(job_id, p))
                 path = None
                 if report["output"] is not None:
-                    ctx.store.download_file(keys.part_dataset(job_id, p), tmp / f"{p}.zip")
-                    path = extract_zarr_zip(tmp / f"{p}.zip", tmp / f"p{p}", max_entries=ctx.settings.max_zip_entries,
-                                            max_unzipped_bytes=ctx.settings.max_unzipped_bytes)
+                    path = ctx.download_zip(keys.part_dataset(job_id, p), tmp / f"p{p}.zarr", zarr_group=True)
                 parts.append((path, report))
             merged = merge_parts(parts, tmp / "dataset.zarr")
             merged["output"] = keys.ARTIFACT_DATASET

@@ -5,39 +5,27 @@ Artifact: ``results.json`` (the success table: per dock, overall, the seeds used
 
 from __future__ import annotations
 
-import contextlib
 import json
 from pathlib import Path
 
 from dockanywhere.core.sim.dp3_policy import dp3_factory
 from dockanywhere.core.sim.evaluate import evaluate
 from dockanywhere.service import keys
-from dockanywhere.service.uploads import extract_zip
 
-from ..context import WorkerContext
-from .augment import _active_job, claim
+from ..context import WorkerContext, active_job, claim
 from .train import ARTIFACT_CHECKPOINT
 
 ARTIFACT_RESULTS = "results.json"
 
 
 def _checkpoint(ctx: WorkerContext, train_job_id: str) -> Path:
-    """The train job's unpacked checkpoint, cached (renamed into place whole)."""
-    final = ctx.cache_dir / "checkpoints" / train_job_id
-    if not final.exists():
-        final.parent.mkdir(parents=True, exist_ok=True)
-        with ctx.scratch() as tmp:
-            tmp = Path(tmp)
-            ctx.store.download_file(keys.artifact(train_job_id, ARTIFACT_CHECKPOINT), tmp / "c.zip")
-            extract_zip(tmp / "c.zip", tmp / "x", max_unzipped_bytes=ctx.settings.max_unzipped_bytes,
-                        max_entries=ctx.settings.max_zip_entries)
-            with contextlib.suppress(OSError):  # another process got there first: use theirs
-                (tmp / "x").rename(final)
-    return final
+    """The train job's unpacked checkpoint, cached."""
+    key = keys.artifact(train_job_id, ARTIFACT_CHECKPOINT)
+    return ctx.cached(f"checkpoints/{train_job_id}", lambda stage: ctx.download_zip(key, stage, zarr_group=False))
 
 
 def run(ctx: WorkerContext, job_id: str) -> dict:
-    job = _active_job(ctx, job_id)
+    job = active_job(ctx, job_id)
     key = keys.artifact(job_id, ARTIFACT_RESULTS)
     if not ctx.store.exists(key):
         claim(ctx, job_id)

@@ -8,16 +8,14 @@ checkpoint instead of starting again (``train(resume=True)``).
 
 from __future__ import annotations
 
-import contextlib
 import shutil
 from pathlib import Path
 
 from dockanywhere.core.training import train
 from dockanywhere.service import keys
-from dockanywhere.service.uploads import extract_zarr_zip, zip_directory
+from dockanywhere.service.uploads import zip_directory
 
-from ..context import WorkerContext
-from .augment import _active_job, _Throttle, claim
+from ..context import Throttle, WorkerContext, active_job, claim
 
 ARTIFACT_CHECKPOINT = "checkpoint.zip"
 ARTIFACT_LOSS = "loss.png"
@@ -29,31 +27,24 @@ def _training_data(ctx: WorkerContext, params: dict) -> tuple[Path, Path | None]
     if params.get("dataset_id"):
         return ctx.source_dataset(params["dataset_id"])
     job_id = params["augment_job_id"]
-    final = ctx.cache_dir / "augmented" / job_id
-    if not (final / "dataset.zarr").exists():
-        final.parent.mkdir(parents=True, exist_ok=True)
-        with ctx.scratch() as tmp:
-            tmp = Path(tmp)
-            ctx.store.download_file(keys.artifact(job_id, keys.ARTIFACT_DATASET), tmp / "d.zip")
-            root = extract_zarr_zip(tmp / "d.zip", tmp / "x", max_entries=ctx.settings.max_zip_entries,
-                                    max_unzipped_bytes=ctx.settings.max_unzipped_bytes)
-            (tmp / "stage").mkdir()
-            root.rename(tmp / "stage" / "dataset.zarr")
-            with contextlib.suppress(OSError):  # another process got there first: use theirs
-                (tmp / "stage").rename(final)
-    return final / "dataset.zarr", None
+
+    def build(stage: Path) -> None:
+        stage.mkdir()
+        ctx.download_zip(keys.artifact(job_id, keys.ARTIFACT_DATASET), stage / "dataset.zarr", zarr_group=True)
+
+    return ctx.cached(f"augmented/{job_id}", build) / "dataset.zarr", None
 
 
 def run(ctx: WorkerContext, job_id: str) -> dict:
     """Train, upload the artifacts, mark the job succeeded; returns its result."""
-    job = _active_job(ctx, job_id)
+    job = active_job(ctx, job_id)
     run_key = keys.artifact(job_id, ARTIFACT_RUN)
     if not ctx.store.exists(run_key):
         claim(ctx, job_id)
         p = job.params
         data, describe = _training_data(ctx, p)
         run_dir = ctx.cache_dir / "runs" / job_id
-        progress = _Throttle(lambda f, stage: ctx.records.update_progress(job_id, 0.98 * f, f"train: {stage}"), job_id)
+        progress = Throttle(lambda f, stage: ctx.records.update_progress(job_id, 0.98 * f, f"train: {stage}"), job_id)
         result = train(data, run_dir, preset=p["preset"], epochs=p["epochs"], batch_size=p["batch_size"],
                        device="auto", seed=p["seed"], describe=describe, progress=False, on_progress=progress,
                        resume=True, num_points=p.get("num_points"))
