@@ -14,7 +14,7 @@ from . import __version__
 from .api.deps import AppState
 from .api.limits import BodySizeLimit
 from .api.routes import datasets, health, jobs, pages
-from .queue import FIRST_TASK, Dispatcher
+from .queue import Dispatcher
 from .records import Records
 from .settings import Settings, get_settings
 from .storage import open_store
@@ -27,14 +27,8 @@ def redeliver(state: AppState) -> int:
     """Queue again the jobs accepted but never started: their messages may be lost (a broker restart)."""
     n = 0
     for job in state.records.jobs_to_redeliver(older_than_s=0):
-        try:
-            if job.kind not in FIRST_TASK:
-                continue
-            state.dispatcher.send(FIRST_TASK[job.kind], job.id)
-        except Exception as e:
-            log.warning("redelivery stopped, broker unreachable: %s", e)
+        if not state.enqueue(job):
             break
-        state.records.mark_enqueued(job.id)
         n += 1
     if n:
         log.info("re-queued %d job(s) accepted before this start", n)

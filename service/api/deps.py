@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import hmac
+import logging
 from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from ..queue import Dispatcher
-from ..records import Records, owner_id
+from ..queue import FIRST_TASK, Dispatcher
+from ..records import JobRecord, Records, owner_id
 from ..settings import Settings
 from ..storage import ObjectStore
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -23,6 +26,17 @@ class AppState:
     records: Records
     store: ObjectStore
     dispatcher: Dispatcher
+
+    def enqueue(self, job: JobRecord) -> bool:
+        """Send the job's first task and stamp it; False when the broker is unreachable (the job
+        stays queued, and the next start-up redelivers it)."""
+        try:
+            self.dispatcher.send(FIRST_TASK[job.kind], job.id)
+        except Exception as e:
+            log.warning("job %s: broker unreachable, it stays queued for redelivery: %s", job.id, e)
+            return False
+        self.records.mark_enqueued(job.id)
+        return True
 
 
 # async: dependencies that do no I/O run on the event loop instead of a thread-pool hop each.

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import RedirectResponse, StreamingResponse
 
 from ... import keys
-from ...queue import FIRST_TASK
 from ...records import JobRecord
 from ...schemas.errors import COMMON, error
 from ...schemas.jobs import (
@@ -25,7 +23,6 @@ from ...schemas.jobs import (
 )
 from ..deps import AppState, OwnerDep, StateDep
 
-log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=COMMON)
 STREAM_CHUNK = 1 << 20
 _ARTIFACT_TYPES = sorted({*keys.MEDIA_TYPES.values(), "application/octet-stream"})
@@ -43,16 +40,6 @@ def _job(state: AppState, owner: str, job_id: str) -> JobRecord:
     if job is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"job {job_id} not found")
     return job
-
-
-def enqueue(state: AppState, job: JobRecord) -> None:
-    """Send the job's first task; a broker outage leaves it queued for redelivery at start-up."""
-    try:
-        state.dispatcher.send(FIRST_TASK[job.kind], job.id)
-    except Exception as e:
-        log.warning("job %s: broker unreachable, it stays queued for redelivery: %s", job.id, e)
-        return
-    state.records.mark_enqueued(job.id)
 
 
 @router.post("/augment", status_code=status.HTTP_202_ACCEPTED, response_model=JobAccepted,
@@ -102,7 +89,7 @@ def _succeeded(state: AppState, owner: str, job_id: str, kind: str) -> JobRecord
 
 def _accept(state: AppState, owner: str, kind: str, params: dict, parts: int = 1) -> JobAccepted:
     job = state.records.create_job(owner, kind, params, parts_total=parts)
-    enqueue(state, job)
+    state.enqueue(job)
     return JobAccepted(id=job.id, state=job.state)
 
 
