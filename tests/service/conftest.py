@@ -71,7 +71,7 @@ def pg_url() -> Iterator[str]:
     try:
         admin = psycopg.connect(PG_ADMIN_URL, autocommit=True, connect_timeout=5)
     except psycopg.OperationalError as exc:
-        pytest.skip(f"PostgreSQL not reachable at {PG_ADMIN_URL}: {exc}".splitlines()[0])
+        pytest.fail(f"PostgreSQL not reachable at {PG_ADMIN_URL}: {exc}".splitlines()[0])
     with admin:
         admin.execute(f'CREATE DATABASE "{name}"')
         try:

@@ -25,6 +25,7 @@ from ..deps import AppState, OwnerDep, StateDep
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/datasets", tags=["datasets"], responses=COMMON)
 COPY_CHUNK = 1 << 20
+MAX_DESCRIBE_BYTES = 1 << 20
 
 
 def to_public(rec: DatasetRecord) -> DatasetPublic:
@@ -101,7 +102,9 @@ async def upload_dataset(
     describe: Annotated[UploadFile | None, File(description="the YAML `dockanywhere augment --describe` takes")] = None,
 ) -> DatasetPublic:
     """Upload a source dataset; it is validated before it is stored."""
-    desc = await describe.read(1 << 20) if describe is not None else None
+    desc = await describe.read(MAX_DESCRIBE_BYTES + 1) if describe is not None else None
+    if desc is not None and len(desc) > MAX_DESCRIBE_BYTES:
+        raise _unprocessable(f"describe: over {MAX_DESCRIBE_BYTES} bytes (a description is a short YAML file)")
     rec = await run_in_threadpool(_ingest, state, owner, file, desc)
     try:
         state.dispatcher.send(TASK_INSPECT, rec.id)

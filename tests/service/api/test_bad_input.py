@@ -132,6 +132,14 @@ def test_bad_describe_yaml(stack, tmp_path):
     assert r.status_code == 422 and "describe" in _detail(r)
 
 
+def test_oversized_describe_is_refused_not_truncated(stack, tmp_path):
+    with stack.client() as c:
+        files = {"file": ("mug.zip", zip_dataset(MUG, tmp_path / "mug.zip").open("rb"), "application/zip"),
+                 "describe": ("d.yaml", b"# " + b"x" * (1 << 20) + b"\nrotation: euler_xyz\n", "application/yaml")}
+        r = c.post("/v1/datasets", files=files)
+    assert r.status_code == 422 and "describe: over" in _detail(r)
+
+
 def test_unknown_dataset_and_job(stack):
     with stack.client() as c:
         assert c.get("/v1/datasets/0123456789abcdef").status_code == 404
