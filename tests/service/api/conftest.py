@@ -163,6 +163,15 @@ def make_stack(tmp_path: Path) -> Iterator:
         s.stop()
 
 
+@pytest.fixture
+def local_stack(make_stack) -> Stack:
+    """The one-machine default, running: no Redis, no S3, the API and one worker."""
+    stack = make_stack(None)
+    stack.start_api()
+    stack.start_worker()
+    return stack
+
+
 def zip_dataset(src: Path, out: Path) -> Path:
     from dockanywhere.service.uploads import zip_directory
 

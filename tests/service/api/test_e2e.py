@@ -81,11 +81,9 @@ def test_upload_augment_download_equals_cli(tmp_path, redis_server, moto_s3, pg_
     assert httpx.get(f"{stack.url}/readyz").json()["status"] == "ready"
 
 
-def test_one_machine_default_streams_artifacts(tmp_path, make_stack):
+def test_one_machine_default_streams_artifacts(tmp_path, local_stack):
     """No Redis, no S3: the embedded broker and a local store; downloads stream with Content-Length."""
-    stack = make_stack(None)
-    stack.start_api()
-    stack.start_worker()
+    stack = local_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
         body = {"dataset_id": ds["id"], "docks": [[0.03, 0.02, 0.05], [-0.02, 0.03, -0.05]], "seed": 1}
@@ -101,7 +99,7 @@ def test_one_machine_default_streams_artifacts(tmp_path, make_stack):
     assert len(report["episodes"]) == len(np.asarray(want["meta/episode_ends"]))
 
 
-def test_augment_train_evaluate_chain(tmp_path, make_stack):
+def test_augment_train_evaluate_chain(tmp_path, local_stack):
     """sim-recorded demo -> augment -> train (queue "train") -> a checkpoint that loads and acts
     -> evaluate it closed loop in ManiSkill (queue "sim") at a dock it never saw."""
     import pytest
@@ -113,9 +111,7 @@ def test_augment_train_evaluate_chain(tmp_path, make_stack):
 
     rec = record("PickCube-v1", 1, 3, tmp_path / "pick.zarr")
     assert rec["complete"]
-    stack = make_stack(None)
-    stack.start_api()
-    stack.start_worker()
+    stack = local_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(tmp_path / "pick.zarr", tmp_path / "pick.zip"), describe=None).json()
         aug = wait_job(c, c.post("/v1/jobs/augment", json={

@@ -88,10 +88,8 @@ def test_store_down_for_a_while_job_retries(tmp_path, redis_server, moto_s3, mak
     assert "storage unavailable" not in stack.log_tail(20000)
 
 
-def test_cancelled_job_stops_and_says_so(tmp_path, make_stack):
-    stack = make_stack(None)
-    stack.start_api()
-    stack.start_worker()
+def test_cancelled_job_stops_and_says_so(tmp_path, local_stack):
+    stack = local_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(FLOWER, tmp_path / "flower.zip"), FLOWER_SPEC).json()
         job_id = _submit(c, ds["id"], count=20)
@@ -108,11 +106,9 @@ def test_cancelled_job_stops_and_says_so(tmp_path, make_stack):
     assert "stopped" in stack.log_tail(20000) or "cancelled" in stack.log_tail(20000)
 
 
-def test_same_request_twice_gives_identical_datasets(tmp_path, make_stack):
+def test_same_request_twice_gives_identical_datasets(tmp_path, local_stack):
     """Idempotent outputs: two jobs of the same request produce byte-identical dataset zips."""
-    stack = make_stack(None)
-    stack.start_api()
-    stack.start_worker()
+    stack = local_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
         blobs = []

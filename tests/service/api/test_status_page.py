@@ -54,12 +54,10 @@ def _browser(tmp_path: Path):
                             options=opts)
 
 
-def test_status_page_shows_a_finished_job(tmp_path, make_stack):
+def test_status_page_shows_a_finished_job(tmp_path, local_stack):
     from selenium.webdriver.support.ui import WebDriverWait
 
-    stack = make_stack(None)
-    stack.start_api()
-    stack.start_worker()
+    stack = local_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
         body = {"dataset_id": ds["id"], "docks": [[0.03, 0.02, 0.05], [-0.02, 0.03, -0.05]], "seed": 1}
