@@ -122,7 +122,9 @@ def synthesize(episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, *, 
     # mode (in link-wise mode only the arm's points moved).
     state[skill] = state_src[skill]
     action[skill] = src_action[skill]
-    if joint_pos is None and episode.joint_pos is not None:
+    if episode.joint_pos is None:
+        joint_pos = None
+    elif not linkwise:  # no robot model given: the planned joints are the best estimate
         joint_pos = gen.joints
     joint_pos = None if joint_pos is None else joint_pos.astype(np.float32)
     return SyntheticEpisode(pc, state.astype(np.float32), action.astype(np.float32), labels, joint_pos)
