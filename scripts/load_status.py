@@ -64,12 +64,14 @@ def local_stack(workdir: Path, workers: int):
             if proc.poll() is not None:
                 raise RuntimeError(f"dockanywhere serve exited with {proc.returncode}; see {workdir / 'serve.log'}")
             try:
-                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                # readyz, not healthz: it also waits for the embedded worker to load, which is start-up
+                # work, not what a poller of a running service sees
+                if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
                     break
             except httpx.HTTPError:
                 pass
             if time.monotonic() > deadline:
-                raise RuntimeError(f"dockanywhere serve did not answer in 60 s; see {workdir / 'serve.log'}")
+                raise RuntimeError(f"dockanywhere serve was not ready in 60 s; see {workdir / 'serve.log'}")
             time.sleep(0.2)
         yield url, token
     finally:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 
@@ -40,6 +41,10 @@ def worker_command(concurrency: int = 1) -> list[str]:
             "--concurrency", str(concurrency), "--loglevel", "INFO", "--without-mingle", "--without-gossip"]
 
 
+def _exit_on_signal(signum, _frame) -> None:
+    raise SystemExit(128 + signum)
+
+
 def cmd_serve(args) -> int:
     import uvicorn
 
@@ -50,9 +55,19 @@ def cmd_serve(args) -> int:
     if not settings.api_tokens:
         raise ValueError("no API tokens: set DOCKANYWHERE_API_TOKENS=token1,token2")
     worker = args.worker if args.worker is not None else settings.redis_url is None
-    # The worker beside the API runs at a lower CPU priority: on a small machine its imports and
-    # planning would otherwise stall the API's answers to pollers (p99 latency).
-    proc = subprocess.Popen(["nice", "-n", "10", *worker_command(args.concurrency)]) if worker else None
+    proc = None
+    if worker:
+        ready = settings.data_dir / "run" / f"worker-{os.getpid()}.ready"
+        ready.unlink(missing_ok=True)
+        settings = settings.model_copy(update={"worker_ready_file": ready})
+        # The worker beside the API runs at a lower CPU priority: on a small machine its imports and
+        # planning would otherwise stall the API's answers to pollers (p99 latency).
+        proc = subprocess.Popen(["nice", "-n", "10", *worker_command(args.concurrency)],
+                                env=os.environ | {"DOCKANYWHERE_WORKER_READY_FILE": str(ready)})
+    # uvicorn re-raises the SIGTERM/SIGINT it caught once it has shut down; with the default handler
+    # that kills this process before `finally` could stop the worker, leaving it orphaned.
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _exit_on_signal)
     try:
         uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
                     access_log=args.access_log)
@@ -60,6 +75,8 @@ def cmd_serve(args) -> int:
         if proc is not None:
             proc.terminate()
             proc.wait(timeout=30)
+            # also when the worker died without its shutdown signal: a stale file would say "ready"
+            settings.worker_ready_file.unlink(missing_ok=True)
     return 0
 
 

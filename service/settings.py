@@ -73,6 +73,9 @@ class Settings(BaseSettings):
     s3_multipart_chunk_bytes: int = 8 * MiB
     job_soft_time_limit_s: int = 3600
     broker_visibility_timeout_s: int = 3600
+    # Set by `dockanywhere serve` for the worker it starts beside the API: the worker creates this file
+    # once it consumes (imports done), and /readyz answers "not ready" until then.
+    worker_ready_file: Path | None = None
 
     @field_validator("api_tokens", mode="before")
     @classmethod

@@ -3,6 +3,10 @@
 * **Chamfer** (symmetric, per frame): ``0.5 * (mean_a min_b |a - b| + mean_b min_a |a - b|)``
   between the dataset's ``N`` points and the rendered cloud sampled the same way (crop +
   FPS to ``N``); reported in mm as the median and 95th percentile over frames.
+* **Chamfer floor** (per frame): the same Chamfer between two samplings of the *same* rendered
+  cloud, FPS from two different start points: what sampling alone costs. Replaying a source
+  dataset, its Chamfer is ~0 because the replay re-renders the very frame the recorder sampled
+  from the same start, so this floor, not that ~0, is what a synthesized cloud can be held to.
 * **Accuracy** (per point): each dataset point's distance to the *full* rendered cloud
   (cropped, not sampled), so sampling noise does not count; median / p95 over points, mm.
 
@@ -43,32 +47,40 @@ class FidelityAccumulator:
 
     def __init__(self) -> None:
         self.chamfer: dict[str, list[float]] = defaultdict(list)
+        self.floor: dict[str, list[float]] = defaultdict(list)
         self.accuracy: dict[str, list[np.ndarray]] = defaultdict(list)
 
     def add_frame(self, data_xyz: np.ndarray, data_label: np.ndarray | None, sampled_xyz: np.ndarray,
-                  sampled_label: np.ndarray, full_xyz: np.ndarray, full_label: np.ndarray) -> None:
+                  sampled_label: np.ndarray, full_xyz: np.ndarray, full_label: np.ndarray,
+                  resampled_xyz: np.ndarray | None = None, resampled_label: np.ndarray | None = None) -> None:
         """data_*: the dataset's ``(N, 3)`` points and ``(N,)`` labels (None: only ``all``);
-        sampled_*: the rendered cloud sampled to N; full_*: the rendered cropped cloud."""
+        sampled_*: the rendered cloud sampled to N; full_*: the rendered cropped cloud;
+        resampled_*: the rendered cloud sampled to N from another start (for the floor)."""
         d = np.asarray(data_xyz, dtype=np.float64)
         dist = cKDTree(full_xyz).query(d)[0] if len(full_xyz) else np.full(len(d), np.nan)
         for g in GROUPS if data_label is not None else ("all",):
             m = group_mask(data_label, g) if data_label is not None else np.ones(len(d), bool)
-            self.chamfer[g].append(chamfer_m(d[m], sampled_xyz[group_mask(sampled_label, g)]))
+            rendered = sampled_xyz[group_mask(sampled_label, g)]
+            self.chamfer[g].append(chamfer_m(d[m], rendered))
             self.accuracy[g].append(dist[m])
+            if resampled_xyz is not None:
+                self.floor[g].append(chamfer_m(rendered, resampled_xyz[group_mask(resampled_label, g)]))
 
     def merge(self, other: FidelityAccumulator) -> None:
-        for g, v in other.chamfer.items():
-            self.chamfer[g].extend(v)
-        for g, v in other.accuracy.items():
-            self.accuracy[g].extend(v)
+        for mine, theirs in ((self.chamfer, other.chamfer), (self.floor, other.floor),
+                             (self.accuracy, other.accuracy)):
+            for g, v in theirs.items():
+                mine[g].extend(v)
 
     def summary(self) -> dict:
-        """``{chamfer_mm: {group: {median, p95, frames}}, accuracy_mm: {group: {median, p95, mean, points}}}``."""
-        out: dict = {"chamfer_mm": {}, "accuracy_mm": {}}
-        for g, v in self.chamfer.items():
-            c = np.asarray(v, dtype=np.float64)
-            c = c[np.isfinite(c)] * 1000.0
-            out["chamfer_mm"][g] = _stats(c) | {"frames": int(len(c))}
+        """``{chamfer_mm | chamfer_floor_mm: {group: {median, p95, frames}},
+        accuracy_mm: {group: {median, p95, mean, points}}}``."""
+        out: dict = {"chamfer_mm": {}, "chamfer_floor_mm": {}, "accuracy_mm": {}}
+        for key, per_group in (("chamfer_mm", self.chamfer), ("chamfer_floor_mm", self.floor)):
+            for g, v in per_group.items():
+                c = np.asarray(v, dtype=np.float64)
+                c = c[np.isfinite(c)] * 1000.0
+                out[key][g] = _stats(c) | {"frames": int(len(c))}
         for g, v in self.accuracy.items():
             a = np.concatenate(v) * 1000.0 if v else np.zeros(0)
             a = a[np.isfinite(a)]
@@ -86,7 +98,15 @@ def _stats(x: np.ndarray) -> dict:
     return {"median": _r(np.median(x)), "p95": _r(np.percentile(x, 95))}
 
 
+def _error_stats(e: np.ndarray) -> dict:
+    return _stats(e) | {"max": _r(e.max()) if len(e) else None}
+
+
 def error_stats_mm(err_m: np.ndarray) -> dict:
     """``{median, p95, max}`` in mm of errors given in metres ``(K,)``."""
-    e = np.asarray(err_m, dtype=np.float64) * 1000.0
-    return _stats(e) | {"max": _r(e.max()) if len(e) else None}
+    return _error_stats(np.asarray(err_m, dtype=np.float64) * 1000.0)
+
+
+def error_stats_deg(err_rad: np.ndarray) -> dict:
+    """``{median, p95, max}`` in degrees of errors given in radians ``(K,)``."""
+    return _error_stats(np.degrees(np.asarray(err_rad, dtype=np.float64)))

@@ -127,8 +127,9 @@ def full_cloud(obs: dict, lut: np.ndarray, workspace: Workspace) -> Cloud:
     return Cloud(xyzw[keep, :3], rgb[keep], lut[np.clip(seg[keep], 0, len(lut) - 1)])
 
 
-def fps_indices(xyz: np.ndarray, n: int) -> np.ndarray:
-    """``(n,) int64`` farthest-point sample of ``xyz`` ``(M, 3)``, starting at index 0.
+def fps_indices(xyz: np.ndarray, n: int, start: int = 0) -> np.ndarray:
+    """``(n,) int64`` farthest-point sample of ``xyz`` ``(M, 3)``, starting at index ``start``
+    (taken modulo M; the recorder always starts at 0).
 
     With fewer than ``n`` points every point is kept and the sample is padded by repeating
     it (the contract needs a fixed N); an empty cloud is a ValueError.
@@ -139,12 +140,12 @@ def fps_indices(xyz: np.ndarray, n: int) -> np.ndarray:
     if n >= M:
         return np.resize(np.arange(M), n)
     return np.asarray(fpsample.bucket_fps_kdline_sampling(np.ascontiguousarray(xyz, dtype=np.float32), n, h=5,
-                                                          start_idx=0), dtype=np.int64)
+                                                          start_idx=int(start) % M), dtype=np.int64)
 
 
-def sample_cloud(cloud: Cloud, n: int, rgb: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """``(N, 3|6) float32`` points (xyz [+ rgb 0-255]) and ``(N,) uint8`` labels."""
-    idx = fps_indices(cloud.xyz, n)
+def sample_cloud(cloud: Cloud, n: int, rgb: bool = False, start: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, 3|6) float32`` points (xyz [+ rgb 0-255]) and ``(N,) uint8`` labels (FPS from ``start``)."""
+    idx = fps_indices(cloud.xyz, n, start)
     pts = cloud.xyz[idx]
     if rgb:
         pts = np.concatenate([pts, cloud.rgb[idx].astype(np.float64)], axis=1)

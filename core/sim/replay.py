@@ -20,8 +20,8 @@ from dockanywhere.core.dataset import SourceDataset, open_dataset
 
 from .control import sim_action
 from .envs import OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, reset, task_spec, tcp_pose
-from .metrics import FidelityAccumulator, error_stats_mm
-from .observe import Observer, Workspace, sample_cloud
+from .metrics import FidelityAccumulator, error_stats_deg, error_stats_mm
+from .observe import Observer, Workspace, joint_positions, sample_cloud
 from .record import _success, sim_attrs
 
 
@@ -58,13 +58,18 @@ def replay_episode(env, src: SourceDataset, index: int, observer: Observer) -> t
     n, rgb = src.num_points, src.channels == 6
     state_pos = ep.ee_poses()[:, :3, 3]
     pos_err = np.zeros(ep.num_frames)
+    joint_err = np.full(ep.num_frames, np.nan)
+    starts = np.random.default_rng(ep.env_seed).integers(1, 1 << 30, ep.num_frames)  # the floor's other start
     first, ok = None, False
     for t in range(ep.num_frames):
         cloud = observer.cloud(obs)
         pts, lab = sample_cloud(cloud, n, rgb)
+        other, other_lab = sample_cloud(cloud, n, False, start=int(starts[t]))
         acc.add_frame(ep.point_cloud[t, :, :3], None if ep.point_label is None else ep.point_label[t],
-                      pts[:, :3], lab, cloud.xyz, cloud.label)
+                      pts[:, :3], lab, cloud.xyz, cloud.label, other, other_lab)
         pos_err[t] = np.linalg.norm(tcp_pose(env)[:3, 3] - state_pos[t])
+        if ep.joint_pos is not None:  # how far the dataset's arm is from the simulated one
+            joint_err[t] = np.abs(joint_positions(env) - ep.joint_pos[t]).max()
         obs, _, _, _, info = env.step(sim_action(ep.action[t], src.attrs, base_pose(env)))
         ok = _success(info)
         if ok and first is None:
@@ -72,6 +77,8 @@ def replay_episode(env, src: SourceDataset, index: int, observer: Observer) -> t
     rep = {"episode": int(index), "env_seed": int(ep.env_seed), "dock": [round(float(v), 6) for v in ep.base_pose],
            "source_episode": ep.source_episode, "frames": int(ep.num_frames), "success": first is not None,
            "success_at_end": ok, "first_success_frame": first, "state_pos_err_mm": error_stats_mm(pos_err)}
+    if ep.joint_pos is not None:
+        rep["joint_err_deg"] = error_stats_deg(joint_err)
     return rep | acc.summary(), acc
 
 

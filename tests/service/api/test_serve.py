@@ -1,0 +1,61 @@
+"""``dockanywhere serve`` as a newcomer runs it: one command, the API and its embedded worker."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+
+import httpx
+from conftest import MUG, TOKEN, free_port, stack_env, upload, wait_job, wait_until, zip_dataset
+
+
+def _readyz(url: str) -> dict | None:
+    try:
+        return httpx.get(f"{url}/readyz", timeout=2).json()
+    except httpx.HTTPError:
+        return None
+
+
+def test_serve_is_ready_only_once_its_worker_has_loaded(tmp_path):
+    """/readyz says the embedded worker is "starting" until the worker has loaded the engine, then
+    "ok"; a job queued after that starts without waiting for imports; stopping removes the ready file."""
+    env = stack_env(tmp_path, None)
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115
+    proc = subprocess.Popen([sys.executable, "-m", "dockanywhere.service.cli", "serve", "--port", str(port)],
+                            env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        first = wait_until(lambda: _readyz(url), 30, "the API to answer", every_s=0.05)
+        seen = {first["checks"]["worker"]}
+        ready = wait_until(lambda: (r := _readyz(url)) and seen.add(r["checks"]["worker"]) is None
+                           and r["status"] == "ready" and r, 120, "the embedded worker")
+        assert ready["checks"] == {"broker": "ok", "store": "ok", "records": "ok", "worker": "ok"}
+        assert "starting" in seen, "the API answered only after the worker was up: nothing was checked"
+        assert httpx.get(f"{url}/readyz").status_code == 200
+        ready_files = list((tmp_path / "data" / "run").glob("worker-*.ready"))
+        assert len(ready_files) == 1
+
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60) as c:
+            ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
+            job = c.post("/v1/jobs/augment", json={"dataset_id": ds["id"], "docks": [[0.03, 0.02, 0.05]],
+                                                   "seed": 1}).json()
+            done = wait_job(c, job["id"], timeout_s=120)
+        assert done["state"] == "succeeded", (tmp_path / "serve.log").read_text()[-3000:]
+        worker = int(ready_files[0].read_text())
+    finally:
+        proc.terminate()  # serve alone, as `kill PID` would: it must stop its worker itself
+        code = proc.wait(timeout=60)
+        log.close()
+    assert code == 128 + signal.SIGTERM
+    assert not ready_files[0].exists()
+    try:
+        os.kill(worker, 0)
+        alive = True
+    except ProcessLookupError:
+        alive = False
+    if alive:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert not alive, "the embedded worker outlived serve"
