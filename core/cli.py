@@ -66,6 +66,13 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="source episodes augmented at once in forked processes (default: one per CPU core; "
                         "the output is the same for any number)")
+    g = p.add_argument_group("validation")
+    g.add_argument("--validate", choices=["sim"],
+                   help="sim: replay every output episode in ManiSkill and keep only those whose task succeeds "
+                        "(needs a dataset recorded in the simulator, with meta/env_seed)")
+    g.add_argument("--sim-task", metavar="TASK",
+                   help="the ManiSkill task to replay in, e.g. PickCube-v1 (default: the one the source was "
+                        "recorded in)")
 
 
 def build_parser(extensions=()) -> argparse.ArgumentParser:
@@ -130,7 +137,8 @@ def augment_request(args) -> dict:
     req: dict = {"seed": args.seed, "episodes": list(args.episodes) if args.episodes else None,
                  "options": {"threshold": args.threshold, "anchor": args.anchor, "fine_motion": not args.no_fine_motion,
                              "boundaries": list(args.boundaries) if args.boundaries else None,
-                             "scale_frames": args.scale_frames, "planner": args.planner}}
+                             "scale_frames": args.scale_frames, "planner": args.planner,
+                             "validate": args.validate, "sim_task": args.sim_task}}
     if args.docks is not None:
         req["sample"] = {"count": args.docks, "distance_ratio": list(args.distance_ratio),
                          "bearing_deg": list(args.bearing_deg), "yaw_deg": list(args.yaw_deg), "budget": args.budget}
@@ -156,16 +164,46 @@ def cmd_inspect(args) -> int:
 
 def cmd_augment(args) -> int:
     from .pipeline import augment, write_json_atomic
+    from .request import augment_config_from_request, validation_from_request
 
-    cfg = augment_config(args)
-    report = augment(load_source(args), args.out, cfg, overwrite=args.overwrite, progress=not args.no_progress,
-                     workers=args.workers)
+    req = augment_request(args)
+    cfg = augment_config_from_request(req)
+    source = load_source(args)
+    validation = validation_from_request(req, args.source)
+    if validation is None:
+        report = augment(source, args.out, cfg, overwrite=args.overwrite, progress=not args.no_progress,
+                         workers=args.workers)
+    else:
+        report = _augment_validated(source, cfg, validation.task, args)
     if args.report:
         write_json_atomic(args.report, report)
-    n_rej = sum(1 for r in report["rejected"] if r["reason"] != "budget")
-    print(f"wrote {args.out}: {len(report['episodes'])} episodes, {n_rej} docks refused, "
+    n_sim = sum(1 for r in report["rejected"] if r["reason"] == "simulation")
+    n_rej = sum(1 for r in report["rejected"] if r["reason"] not in ("budget", "simulation"))
+    sim = f", {n_sim} failed in simulation" if validation is not None else ""
+    print(f"wrote {args.out}: {len(report['episodes'])} episodes, {n_rej} docks refused{sim}, "
           f"{report['timing']['total']:.2f} s")
     return 0
+
+
+def _augment_validated(source, cfg, task: str, args) -> dict:
+    """Augment into a hidden directory beside ``--out``, then write only the episodes that succeed in
+    ``task`` to ``--out``: unvalidated data never appears under the final name."""
+    import tempfile
+    from pathlib import Path
+
+    from .pipeline import augment
+    from .sim.validate import keep_successes, require_simulator
+
+    require_simulator()
+    out = Path(args.out).expanduser().absolute()
+    if (out.exists() or out.is_symlink()) and not args.overwrite:  # before the augmentation's minutes, not after
+        raise FileExistsError(f"{out} already exists (pass --overwrite to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.unvalidated-") as tmp:
+        unvalidated = Path(tmp) / "augmented.zarr"
+        report = augment(source, unvalidated, cfg, progress=not args.no_progress, workers=args.workers)
+        return keep_successes(unvalidated, report, task, args.out, progress=not args.no_progress,
+                              overwrite=args.overwrite)
 
 
 def cmd_plot(args) -> int:
@@ -183,6 +221,8 @@ def cmd_plot(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
+    if args.validate:
+        raise ValueError("bench times the augmentation alone: leave out --validate")
     print(json.dumps(run_bench(load_source(args), augment_config(args), repeat=args.repeat, workers=args.workers),
                      indent=1))
     return 0

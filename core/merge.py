@@ -5,7 +5,8 @@ with ``cfg.episodes`` set to that part's source episodes. Dock sampling is
 seeded by (seed, source episode) and planning by its own seed, so the parts
 concatenated in order are the same dataset, episode for episode and byte for
 byte in every array, as one run over all episodes; the merged report is the
-same as that run's, but for timings.
+same as that run's, but for timings. Parts validated in simulation (``validate: sim``) each
+carry their own counts; the merged report adds them up.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .dataset import DatasetWriter, open_dataset
+from .docks.feasibility import SIMULATION, simulation_summary
 from .pipeline import AugmentError, nothing_accepted
 
 
@@ -33,7 +35,13 @@ def merge_reports(reports: Sequence[dict], output: str | None) -> dict:
         for k, v in rep.get("timing", {}).items():
             timing[k] = round(timing.get(k, 0.0) + v, 4)
     merged["timing"] = timing
-    merged["feasibility"] = reports[0].get("feasibility", {})
+    merged["feasibility"] = dict(reports[0].get("feasibility", {}))
+    sims = [rep[SIMULATION] for rep in reports if rep.get(SIMULATION)]
+    if sims:  # each part validated its own episodes (core.sim.validate): the counts add up
+        sim = {"task": sims[0]["task"], "replayed": sum(s["replayed"] for s in sims),
+               "succeeded": sum(s["succeeded"] for s in sims)}
+        merged[SIMULATION] = sim
+        merged["feasibility"][SIMULATION] = simulation_summary(sim["task"], sim["succeeded"], sim["replayed"])
     merged["output"] = output
     return merged
 

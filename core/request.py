@@ -8,12 +8,19 @@ this dict, so the same request gives the same dataset wherever it runs::
                   "yaw_deg": [-15, 15], "budget": null}},
     "seed": 0, "episodes": null | [0, 2],
     "options": {"threshold": 0.1, "anchor": "contact", "fine_motion": true,
-                "boundaries": null | [0, 5, 39, 46], "scale_frames": false, "planner": "RRTConnect"}
+                "boundaries": null | [0, 5, 39, 46], "scale_frames": false, "planner": "RRTConnect",
+                "validate": null | "sim", "sim_task": null | "PickCube-v1"}
+
+``validate: "sim"`` keeps only the output episodes whose task succeeds when replayed in
+ManiSkill (:func:`validation_from_request`, :mod:`dockanywhere.core.sim.validate`); it is not
+part of the AugmentConfig, since it runs on the augmented dataset after ``augment``.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from .docks.proposals import SampleSpec, parse_dock
@@ -21,10 +28,13 @@ from .parsing.parse import ParseConfig
 from .parsing.segments import SegmentConfig
 from .pipeline import AugmentConfig
 from .planning import PlannerConfig
+from .sim.envs import TASKS
 from .synthesis.actions import ActionConfig
 
 OPTION_DEFAULTS: dict[str, Any] = {"threshold": 0.1, "anchor": "contact", "fine_motion": True, "boundaries": None,
-                                   "scale_frames": False, "planner": "RRTConnect"}
+                                   "scale_frames": False, "planner": "RRTConnect", "validate": None, "sim_task": None}
+#: values of ``options.validate``: None (keep every generated episode) or "sim"
+VALIDATE_MODES = (None, "sim")
 SAMPLE_DEFAULTS: dict[str, Any] = {"distance_ratio": (0.85, 1.15), "bearing_deg": (-20.0, 20.0),
                                    "yaw_deg": (-15.0, 15.0), "budget": None}
 
@@ -72,6 +82,7 @@ def augment_config_from_request(req: Mapping[str, Any]) -> AugmentConfig:
     if unknown:
         raise ValueError(f"options: unknown option {sorted(unknown)[0]!r}")
     o = OPTION_DEFAULTS | opts
+    _check_validation(o)
     parse = ParseConfig(segments=SegmentConfig(threshold=float(o["threshold"]), anchor=o["anchor"],
                                                fine_motion=bool(o["fine_motion"])),
                         boundaries=None if o["boundaries"] is None else tuple(int(b) for b in o["boundaries"]))
@@ -79,3 +90,39 @@ def augment_config_from_request(req: Mapping[str, Any]) -> AugmentConfig:
     episodes = req.get("episodes")
     return AugmentConfig(docks=docks, sample=sample, parse=parse, actions=actions,
                          episodes=None if episodes is None else tuple(int(e) for e in episodes))
+
+
+@dataclass(frozen=True)
+class SimValidation:
+    """Replay the augmented episodes in ManiSkill task ``task`` (a :data:`TASKS` id) and keep the successes."""
+
+    task: str
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"options.sim_task: unknown task {self.task!r} (known: {', '.join(TASKS)})")
+
+
+def _check_validation(o: Mapping[str, Any]) -> None:
+    if o["validate"] not in VALIDATE_MODES:
+        raise ValueError(f"options.validate: expected null or 'sim', got {o['validate']!r}")
+    if o["sim_task"] is not None:
+        SimValidation(o["sim_task"])
+
+
+def validation_from_request(req: Mapping[str, Any], source_path: str | os.PathLike) -> SimValidation | None:
+    """The request's ``validate`` option: None, or the task to replay in (``sim_task``, else the one
+    the source dataset at ``source_path`` was recorded in). ValueError names the bad option."""
+    o = OPTION_DEFAULTS | dict(req.get("options") or {})
+    _check_validation(o)
+    if o["validate"] is None:
+        return None
+    task = o["sim_task"]
+    if task is None:
+        from .sim.record import sim_attrs  # the simulator itself is not imported
+
+        task = (sim_attrs(source_path) or {}).get("task")
+    if task is None:
+        raise ValueError("options.validate: the source dataset does not say which simulator task it was recorded in "
+                         "(no 'dockanywhere_sim' attribute); give options.sim_task (--sim-task), e.g. PickCube-v1")
+    return SimValidation(task)

@@ -4,7 +4,9 @@ Reachability (IK for every skill pose) and collision-free replanning are
 decided while the actions are generated (``synthesis.actions``); they raise
 ``Infeasible`` with the reasons listed here. Visibility is tested on the
 synthesized point cloud: the target object's points must not be hidden from
-the fixed camera by the relocated robot.
+the fixed camera by the relocated robot. ``simulation`` refuses an output
+episode that failed its task when replayed in ManiSkill (``validate: sim``,
+:mod:`dockanywhere.core.sim.validate`).
 """
 
 from __future__ import annotations
@@ -20,7 +22,13 @@ REACHABILITY = "reachability"
 COLLISION = "collision"
 PLANNING = "planning"
 BUDGET = "budget"
-REASONS = (VISIBILITY, REACHABILITY, COLLISION, PLANNING, BUDGET)
+SIMULATION = "simulation"
+REASONS = (VISIBILITY, REACHABILITY, COLLISION, PLANNING, BUDGET, SIMULATION)
+
+
+def simulation_summary(task: str, succeeded: int, replayed: int) -> str:
+    """The report's ``feasibility["simulation"]`` line (one place: a merge of parts rewrites it)."""
+    return f"replayed in {task}: {succeeded} of {replayed} succeeded"
 
 
 class Infeasible(Exception):

@@ -1,5 +1,6 @@
 """ManiSkill simulation for DockAnywhere: dock environments, scripted experts, recording,
-open-loop replay with point-cloud fidelity metrics, and policy evaluation.
+open-loop replay with point-cloud fidelity metrics, success-only validation of augmented
+datasets, and policy evaluation.
 
 Importing this package is cheap; the simulator (mani-skill, sapien, torch) loads on first use
 of a name below. Install it with ``scripts/setup_sim.sh``.
@@ -16,6 +17,7 @@ _EXPORTS = {
     "Workspace": "observe",
     "record": "record",
     "replay": "replay",
+    "keep_successes": "validate",
     "Policy": "evaluate", "ScriptedPolicy": "evaluate", "ReplayPolicy": "evaluate", "evaluate": "evaluate",
 }
 

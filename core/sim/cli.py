@@ -46,6 +46,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--task", required=True)
     r.add_argument("--report", help="write the JSON report here")
     r.add_argument("--episodes", type=_ints, metavar="I,J,...")
+    r.add_argument("--reference-scale", type=int, default=4, metavar="K",
+                   help="measure accuracy against the camera rendered with K x K times its pixels (0: the "
+                        "dataset camera itself, whose pixels lie ~1 cm apart at 128 px)")
     r = sub.add_parser("eval", help="success table of a policy at docking points")
     r.add_argument("--task", required=True)
     r.add_argument("checkpoint", nargs="?", help="a DP3 run directory (or unpacked checkpoint.zip): --policy dp3")
@@ -81,7 +84,10 @@ def _record(args) -> dict:
 def _replay(args) -> dict:
     from .replay import replay
 
-    rep = replay(args.dataset, args.task, args.report, episodes=args.episodes)
+    if args.reference_scale < 0:
+        raise ValueError(f"--reference-scale must be 0 or more, got {args.reference_scale}")
+    rep = replay(args.dataset, args.task, args.report, episodes=args.episodes,
+                 reference=args.reference_scale or None)
     return {"overall": rep["overall"], "per_episode_success": [e["success"] for e in rep["episodes"]]}
 
 

@@ -31,6 +31,10 @@ from dockanywhere.core.dataset import CameraSpec
 #: ManiSkill's own base placement for the Panda in the table-top tasks (x, y m, yaw rad)
 NOMINAL_DOCK = (-0.615, 0.0, 0.0)
 CAMERA_UID = "dock_camera"
+#: a denser twin of the dataset camera (same pose and field of view), rendered only for replay's
+#: accuracy: at 128 x 128 neighbouring pixels land ~11 mm apart on the table, which would be the
+#: "error" of a perfectly placed point that falls between the camera's rays
+REFERENCE_UID = "dock_camera_reference"
 
 # OpenCV camera axes expressed in SAPIEN's camera frame (x forward, y left, z up):
 # cv x (right) = -y_s, cv y (down) = -z_s, cv z (forward) = +x_s.
@@ -148,13 +152,22 @@ class CameraSetup:
         return CameraSpec(extrinsic=np.asarray(self.world_T_cam).tolist(),
                           intrinsic=np.asarray(self.intrinsic).tolist(), width=self.width, height=self.height)
 
-    def config(self):
+    def scaled(self, factor: int) -> CameraSetup:
+        """The same camera with ``factor`` times as many pixels along each axis (same pose and view)."""
+        if int(factor) < 1:
+            raise ValueError(f"camera scale must be a positive integer, got {factor}")
+        k = int(factor)
+        K = np.asarray(self.intrinsic, dtype=np.float64).copy()
+        K[:2] *= k  # fx, fy, cx, cy (pixel units) scale with the pixel count; the field of view does not
+        return CameraSetup(np.asarray(self.world_T_cam), K, self.width * k, self.height * k)
+
+    def config(self, uid: str = CAMERA_UID):
         """ManiSkill ``CameraConfig`` with no mount (fixed in the world)."""
         import sapien
         from mani_skill.sensors.camera import CameraConfig
 
         pose7 = frames.matrix_to_pose7(sapien_from_cv(self.world_T_cam))
-        return CameraConfig(CAMERA_UID, sapien.Pose(p=pose7[:3], q=pose7[3:]), self.width, self.height,
+        return CameraConfig(uid, sapien.Pose(p=pose7[:3], q=pose7[3:]), self.width, self.height,
                             intrinsic=np.asarray(self.intrinsic, dtype=np.float32), near=0.01, far=10.0)
 
 
@@ -175,15 +188,20 @@ def _dock_class(spec: TaskSpec):
 
         task_spec = spec
 
-        def __init__(self, *args, dock=NOMINAL_DOCK, camera: CameraSetup | None = None, **kwargs):
+        def __init__(self, *args, dock=NOMINAL_DOCK, camera: CameraSetup | None = None,
+                     reference_scale: int | None = None, **kwargs):
             # read by _default_sensor_configs during BaseEnv.__init__, so set first
             self.dock = np.asarray(dock, dtype=np.float64)
             self.camera_setup = camera if camera is not None else CameraSetup()
+            self.reference_scale = reference_scale
             super().__init__(*args, **kwargs)
 
         @property
         def _default_sensor_configs(self):
-            return [self.camera_setup.config()]
+            configs = [self.camera_setup.config()]
+            if self.reference_scale:
+                configs.append(self.camera_setup.scaled(self.reference_scale).config(REFERENCE_UID))
+            return configs
 
         def _initialize_episode(self, env_idx, options: dict):
             super()._initialize_episode(env_idx, options)
@@ -218,19 +236,29 @@ OBS_RGB, OBS_XYZ = "pointcloud", "position+segmentation"
 
 
 def make_env(task: str, *, dock=NOMINAL_DOCK, camera: CameraSetup | None = None, obs_mode: str = OBS_XYZ,
-             **kwargs):
+             reference_scale: int | None = None, **kwargs):
     """A CPU-simulated, CPU-rendered dock env of ``task`` with ``control_mode="pd_ee_pose"``.
 
     obs_mode: :data:`OBS_XYZ` (no colour pass) or :data:`OBS_RGB` (``pointcloud``, with rgb);
-    :func:`dockanywhere.core.sim.observe.full_cloud` reads either. Returns the gymnasium env
+    :func:`dockanywhere.core.sim.observe.full_cloud` reads either. reference_scale: also render
+    :data:`REFERENCE_UID`, the camera with that many times its pixels per axis (OBS_XYZ only:
+    ``pointcloud`` mode would merge the two cameras' points). Returns the gymnasium env
     (wrappers included); ``env.unwrapped`` is the DockEnv.
     """
     import gymnasium as gym
 
+    if reference_scale and obs_mode != OBS_XYZ:
+        raise ValueError("a reference camera needs obs_mode position+segmentation")
     spec = task_spec(task)
     register_dock_envs()
     return gym.make(spec.dock_env_id, obs_mode=obs_mode, control_mode="pd_ee_pose", sim_backend="cpu",
-                    render_backend="cpu", dock=tuple(float(v) for v in dock), camera=camera, **kwargs)
+                    render_backend="cpu", dock=tuple(float(v) for v in dock), camera=camera,
+                    reference_scale=reference_scale, **kwargs)
+
+
+def reference_scale(env) -> int | None:
+    """The env's reference camera scale, or None when it renders only the dataset camera."""
+    return env.unwrapped.reference_scale
 
 
 def reset(env, seed: int, dock=None):

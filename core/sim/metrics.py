@@ -3,12 +3,18 @@
 * **Chamfer** (symmetric, per frame): ``0.5 * (mean_a min_b |a - b| + mean_b min_a |a - b|)``
   between the dataset's ``N`` points and the rendered cloud sampled the same way (crop +
   FPS to ``N``); reported in mm as the median and 95th percentile over frames.
-* **Chamfer floor** (per frame): the same Chamfer between two samplings of the *same* rendered
-  cloud, FPS from two different start points: what sampling alone costs. Replaying a source
-  dataset, its Chamfer is ~0 because the replay re-renders the very frame the recorder sampled
-  from the same start, so this floor, not that ~0, is what a synthesized cloud can be held to.
+* **Chamfer floor** (per frame, with a reference camera): the same Chamfer between the camera's
+  sampled cloud and the reference camera's cloud sampled the same way: two samplings of the same
+  surfaces that share no point, which is what a synthesized cloud (the source's pixels, moved) and
+  a fresh render are even when the synthesis is exact. Replaying a source dataset its Chamfer is
+  ~0 instead, because the replay re-renders the very pixels the recorder sampled.
 * **Accuracy** (per point): each dataset point's distance to the *full* rendered cloud
   (cropped, not sampled), so sampling noise does not count; median / p95 over points, mm.
+  When the replay renders a reference camera (the dataset camera with k x k times the pixels,
+  same pose), accuracy is measured against that dense cloud: at the dataset camera's own
+  resolution the rendered points are a pixel footprint apart (~11 mm at 128 px and 1 m), so a
+  point placed exactly on a surface, but between two pixel rays, would read ~4 mm.
+  ``accuracy_camera_mm`` keeps the figure against the dataset camera's own render.
 
 Both are also given per label group: ``robot`` (label 1) and ``object`` (labels >= 2),
 Chamfer within the group (dataset group vs rendered group), accuracy for the dataset
@@ -18,6 +24,7 @@ points of the group against the whole rendered cloud.
 from __future__ import annotations
 
 from collections import defaultdict
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -42,6 +49,27 @@ def chamfer_m(a: np.ndarray, b: np.ndarray) -> float:
     return 0.5 * (float(da.mean()) + float(db.mean()))
 
 
+@dataclass
+class Rendered:
+    """What the simulator rendered for one frame, world metres.
+
+    sampled_*: the camera's cloud sampled to N like the dataset ``(N, 3)``, ``(N,)``;
+    full_xyz: the camera's cropped cloud ``(M, 3)``; dense_xyz: the reference camera's ``(M', 3)``;
+    dense_sampled_*: the reference cloud sampled to N the same way (for the Chamfer floor).
+    """
+
+    sampled_xyz: np.ndarray
+    sampled_label: np.ndarray
+    full_xyz: np.ndarray
+    dense_xyz: np.ndarray | None = None
+    dense_sampled_xyz: np.ndarray | None = None
+    dense_sampled_label: np.ndarray | None = None
+
+
+def _nearest(d: np.ndarray, cloud: np.ndarray) -> np.ndarray:
+    return cKDTree(cloud).query(d)[0] if len(cloud) else np.full(len(d), np.nan)
+
+
 class FidelityAccumulator:
     """Collects per-frame Chamfer and per-point accuracy (metres) for one or more episodes."""
 
@@ -49,42 +77,47 @@ class FidelityAccumulator:
         self.chamfer: dict[str, list[float]] = defaultdict(list)
         self.floor: dict[str, list[float]] = defaultdict(list)
         self.accuracy: dict[str, list[np.ndarray]] = defaultdict(list)
+        self.accuracy_camera: dict[str, list[np.ndarray]] = defaultdict(list)
 
-    def add_frame(self, data_xyz: np.ndarray, data_label: np.ndarray | None, sampled_xyz: np.ndarray,
-                  sampled_label: np.ndarray, full_xyz: np.ndarray, full_label: np.ndarray,
-                  resampled_xyz: np.ndarray | None = None, resampled_label: np.ndarray | None = None) -> None:
-        """data_*: the dataset's ``(N, 3)`` points and ``(N,)`` labels (None: only ``all``);
-        sampled_*: the rendered cloud sampled to N; full_*: the rendered cropped cloud;
-        resampled_*: the rendered cloud sampled to N from another start (for the floor)."""
+    def add_frame(self, data_xyz: np.ndarray, data_label: np.ndarray | None, r: Rendered) -> None:
+        """data_*: the dataset's ``(N, 3)`` world points and ``(N,)`` labels (None: only ``all``)."""
         d = np.asarray(data_xyz, dtype=np.float64)
-        dist = cKDTree(full_xyz).query(d)[0] if len(full_xyz) else np.full(len(d), np.nan)
+        camera = _nearest(d, r.full_xyz)
+        dense = camera if r.dense_xyz is None else _nearest(d, r.dense_xyz)
         for g in GROUPS if data_label is not None else ("all",):
             m = group_mask(data_label, g) if data_label is not None else np.ones(len(d), bool)
-            rendered = sampled_xyz[group_mask(sampled_label, g)]
+            rendered = r.sampled_xyz[group_mask(r.sampled_label, g)]
             self.chamfer[g].append(chamfer_m(d[m], rendered))
-            self.accuracy[g].append(dist[m])
-            if resampled_xyz is not None:
-                self.floor[g].append(chamfer_m(rendered, resampled_xyz[group_mask(resampled_label, g)]))
+            self.accuracy[g].append(dense[m])
+            self.accuracy_camera[g].append(camera[m])
+            if r.dense_sampled_xyz is not None:
+                other = r.dense_sampled_xyz[group_mask(r.dense_sampled_label, g)]
+                self.floor[g].append(chamfer_m(rendered, other))
+
+    def _series(self):
+        return (("chamfer_mm", self.chamfer), ("chamfer_floor_mm", self.floor), ("accuracy_mm", self.accuracy),
+                ("accuracy_camera_mm", self.accuracy_camera))
 
     def merge(self, other: FidelityAccumulator) -> None:
-        for mine, theirs in ((self.chamfer, other.chamfer), (self.floor, other.floor),
-                             (self.accuracy, other.accuracy)):
+        for (_, mine), (_, theirs) in zip(self._series(), other._series(), strict=True):
             for g, v in theirs.items():
                 mine[g].extend(v)
 
     def summary(self) -> dict:
         """``{chamfer_mm | chamfer_floor_mm: {group: {median, p95, frames}},
-        accuracy_mm: {group: {median, p95, mean, points}}}``."""
-        out: dict = {"chamfer_mm": {}, "chamfer_floor_mm": {}, "accuracy_mm": {}}
-        for key, per_group in (("chamfer_mm", self.chamfer), ("chamfer_floor_mm", self.floor)):
+        accuracy_mm | accuracy_camera_mm: {group: {median, p95, mean, points}}}``."""
+        out: dict = {}
+        for key, per_group in self._series():
+            out[key] = {}
             for g, v in per_group.items():
-                c = np.asarray(v, dtype=np.float64)
-                c = c[np.isfinite(c)] * 1000.0
-                out[key][g] = _stats(c) | {"frames": int(len(c))}
-        for g, v in self.accuracy.items():
-            a = np.concatenate(v) * 1000.0 if v else np.zeros(0)
-            a = a[np.isfinite(a)]
-            out["accuracy_mm"][g] = _stats(a) | {"mean": _r(a.mean()) if len(a) else None, "points": int(len(a))}
+                if key.startswith("chamfer"):
+                    c = np.asarray(v, dtype=np.float64)
+                    c = c[np.isfinite(c)] * 1000.0
+                    out[key][g] = _stats(c) | {"frames": int(len(c))}
+                else:
+                    a = np.concatenate(v) * 1000.0 if v else np.zeros(0)
+                    a = a[np.isfinite(a)]
+                    out[key][g] = _stats(a) | {"mean": _r(a.mean()) if len(a) else None, "points": int(len(a))}
         return out
 
 

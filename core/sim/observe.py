@@ -102,8 +102,8 @@ class Cloud:
     label: np.ndarray
 
 
-def full_cloud(obs: dict, lut: np.ndarray, workspace: Workspace) -> Cloud:
-    """The valid points of the camera inside ``workspace`` (pixel order kept).
+def full_cloud(obs: dict, lut: np.ndarray, workspace: Workspace, uid: str = CAMERA_UID) -> Cloud:
+    """The valid points of camera ``uid`` inside ``workspace`` (pixel order kept).
 
     Reads ``obs["pointcloud"]`` (obs mode ``pointcloud``: world xyzw, rgb, segmentation) or,
     without it, the camera's raw ``position`` (OpenGL camera frame, mm) and ``segmentation``
@@ -111,25 +111,26 @@ def full_cloud(obs: dict, lut: np.ndarray, workspace: Workspace) -> Cloud:
     cheaper on lavapipe), transformed to the world exactly as ManiSkill's own conversion does.
     """
     if "pointcloud" in obs:
+        if uid != CAMERA_UID:
+            raise ValueError(f"camera {uid}: pointcloud observations merge every camera, read position textures")
         pc = obs["pointcloud"]
         xyzw = _np(pc["xyzw"])[0]
         seg = _np(pc["segmentation"])[0, :, 0].astype(np.int64)
         rgb = np.asarray(_np(pc["rgb"])[0], dtype=np.uint8)
     else:
-        img = obs["sensor_data"][CAMERA_UID]
+        img = obs["sensor_data"][uid]
         pos = _np(img["position"])[0]
         pos = pos.reshape(-1, pos.shape[-1])
         seg = _np(img["segmentation"])[0].reshape(-1).astype(np.int64)
-        gl = _np(obs["sensor_param"][CAMERA_UID]["cam2world_gl"])[0]
+        gl = _np(obs["sensor_param"][uid]["cam2world_gl"])[0]
         xyzw = np.concatenate([pos[:, :3] / 1000.0, (seg != 0)[:, None]], axis=1) @ gl.T
         rgb = np.zeros((len(seg), 3), dtype=np.uint8)
     keep = (xyzw[:, 3] > 0.5) & workspace.mask(xyzw[:, :3])
     return Cloud(xyzw[keep, :3], rgb[keep], lut[np.clip(seg[keep], 0, len(lut) - 1)])
 
 
-def fps_indices(xyz: np.ndarray, n: int, start: int = 0) -> np.ndarray:
-    """``(n,) int64`` farthest-point sample of ``xyz`` ``(M, 3)``, starting at index ``start``
-    (taken modulo M; the recorder always starts at 0).
+def fps_indices(xyz: np.ndarray, n: int) -> np.ndarray:
+    """``(n,) int64`` farthest-point sample of ``xyz`` ``(M, 3)``, starting at index 0.
 
     With fewer than ``n`` points every point is kept and the sample is padded by repeating
     it (the contract needs a fixed N); an empty cloud is a ValueError.
@@ -140,12 +141,12 @@ def fps_indices(xyz: np.ndarray, n: int, start: int = 0) -> np.ndarray:
     if n >= M:
         return np.resize(np.arange(M), n)
     return np.asarray(fpsample.bucket_fps_kdline_sampling(np.ascontiguousarray(xyz, dtype=np.float32), n, h=5,
-                                                          start_idx=int(start) % M), dtype=np.int64)
+                                                          start_idx=0), dtype=np.int64)
 
 
-def sample_cloud(cloud: Cloud, n: int, rgb: bool = False, start: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """``(N, 3|6) float32`` points (xyz [+ rgb 0-255]) and ``(N,) uint8`` labels (FPS from ``start``)."""
-    idx = fps_indices(cloud.xyz, n, start)
+def sample_cloud(cloud: Cloud, n: int, rgb: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, 3|6) float32`` points (xyz [+ rgb 0-255]) and ``(N,) uint8`` labels."""
+    idx = fps_indices(cloud.xyz, n)
     pts = cloud.xyz[idx]
     if rgb:
         pts = np.concatenate([pts, cloud.rgb[idx].astype(np.float64)], axis=1)
@@ -185,8 +186,8 @@ class Observer:
     def __post_init__(self) -> None:
         self.lut = label_lut(self.env)
 
-    def cloud(self, obs: dict) -> Cloud:
-        return full_cloud(obs, self.lut, self.workspace)
+    def cloud(self, obs: dict, uid: str = CAMERA_UID) -> Cloud:
+        return full_cloud(obs, self.lut, self.workspace, uid)
 
     def frame(self, obs: dict, last_command: float) -> dict:
         """``{point_cloud (N, C) f32, point_label (N,) u8, state (Ds,) f32, joint_pos (7,) f32, cloud: Cloud}``."""

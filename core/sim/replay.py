@@ -19,8 +19,19 @@ import numpy as np
 from dockanywhere.core.dataset import SourceDataset, open_dataset
 
 from .control import sim_action
-from .envs import OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, reset, task_spec, tcp_pose
-from .metrics import FidelityAccumulator, error_stats_deg, error_stats_mm
+from .envs import (
+    OBS_XYZ,
+    REFERENCE_UID,
+    CameraSetup,
+    base_pose,
+    camera_params,
+    make_env,
+    reference_scale,
+    reset,
+    task_spec,
+    tcp_pose,
+)
+from .metrics import FidelityAccumulator, Rendered, error_stats_deg, error_stats_mm
 from .observe import Observer, Workspace, joint_positions, sample_cloud
 from .record import _success, sim_attrs
 
@@ -55,18 +66,20 @@ def replay_episode(env, src: SourceDataset, index: int, observer: Observer) -> t
         raise ValueError(f"episode {index}: no meta/env_seed, cannot rebuild the scene")
     obs, _ = reset(env, ep.env_seed, ep.base_pose)
     acc = FidelityAccumulator()
-    n, rgb = src.num_points, src.channels == 6
+    n, dense_ref = src.num_points, reference_scale(env) is not None
     state_pos = ep.ee_poses()[:, :3, 3]
     pos_err = np.zeros(ep.num_frames)
     joint_err = np.full(ep.num_frames, np.nan)
-    starts = np.random.default_rng(ep.env_seed).integers(1, 1 << 30, ep.num_frames)  # the floor's other start
     first, ok = None, False
     for t in range(ep.num_frames):
         cloud = observer.cloud(obs)
-        pts, lab = sample_cloud(cloud, n, rgb)
-        other, other_lab = sample_cloud(cloud, n, False, start=int(starts[t]))
-        acc.add_frame(ep.point_cloud[t, :, :3], None if ep.point_label is None else ep.point_label[t],
-                      pts[:, :3], lab, cloud.xyz, cloud.label, other, other_lab)
+        pts, lab = sample_cloud(cloud, n)
+        rendered = Rendered(pts, lab, cloud.xyz)
+        if dense_ref:
+            dense = observer.cloud(obs, REFERENCE_UID)
+            rendered.dense_xyz = dense.xyz
+            rendered.dense_sampled_xyz, rendered.dense_sampled_label = sample_cloud(dense, n)
+        acc.add_frame(ep.point_cloud[t, :, :3], None if ep.point_label is None else ep.point_label[t], rendered)
         pos_err[t] = np.linalg.norm(tcp_pose(env)[:3, 3] - state_pos[t])
         if ep.joint_pos is not None:  # how far the dataset's arm is from the simulated one
             joint_err[t] = np.abs(joint_positions(env) - ep.joint_pos[t]).max()
@@ -82,14 +95,21 @@ def replay_episode(env, src: SourceDataset, index: int, observer: Observer) -> t
     return rep | acc.summary(), acc
 
 
+#: the reference camera renders this many times the dataset camera's pixels per axis (see metrics)
+REFERENCE_SCALE = 4
+
+
 def replay(dataset: str | Path | SourceDataset, task: str, report: str | Path | None = None, *,
-           workspace: Workspace | None = None, episodes: list[int] | None = None, env=None) -> dict:
+           workspace: Workspace | None = None, episodes: list[int] | None = None, env=None,
+           reference: int | None = REFERENCE_SCALE) -> dict:
     """Replay ``dataset`` (a path or an opened SourceDataset) in ``task`` open loop.
 
     workspace: the crop box the dataset was made with (default: the dataset's
     ``dockanywhere_sim`` attribute, else :class:`Workspace`'s default; augmented outputs do
     not carry that attribute). episodes: indices (default all). env: reuse a dock env of
-    ``task`` built with the same camera (saves ~10 s of start-up). Returns the report dict
+    ``task`` built with the same camera (saves ~10 s of start-up; its own reference camera, if
+    any, is used). reference: the reference camera's scale for accuracy (None: accuracy against
+    the dataset camera's render). Returns the report dict
     (``episodes``: per-episode success, Chamfer, accuracy, EE error; ``overall``) and writes
     it as JSON to ``report`` when given.
     """
@@ -99,11 +119,13 @@ def replay(dataset: str | Path | SourceDataset, task: str, report: str | Path | 
     camera = CameraSetup.from_spec(src.attrs.camera) if src.attrs.camera is not None else CameraSetup()
     own = env is None
     if own:
-        env = make_env(task, camera=camera, obs_mode=OBS_RGB if src.channels == 6 else OBS_XYZ)
+        # xyz only: the metrics need no colour, and pointcloud mode would merge the reference camera
+        env = make_env(task, camera=camera, obs_mode=OBS_XYZ, reference_scale=reference)
     elif not _same_camera(env, camera):
         raise ValueError("replay: the env's camera differs from the dataset's camera attribute")
     try:
         observer = Observer(env, src.attrs, src.num_points, _workspace(src, workspace), src.channels == 6)
+        scale = reference_scale(env)
         total, reps = FidelityAccumulator(), []
         for i in episodes if episodes is not None else range(src.num_episodes):
             rep, acc = replay_episode(env, src, int(i), observer)
@@ -113,7 +135,8 @@ def replay(dataset: str | Path | SourceDataset, task: str, report: str | Path | 
         if own:
             env.close()
     n_ok = sum(r["success"] for r in reps)
-    out = {"dataset": str(src.path), "task": task, "workspace": observer.workspace.to_dict(), "episodes": reps,
+    out = {"dataset": str(src.path), "task": task, "workspace": observer.workspace.to_dict(),
+           "reference_scale": scale, "episodes": reps,
            "overall": {"episodes": len(reps), "success": n_ok, "success_rate": n_ok / max(len(reps), 1)}
            | total.summary(), "seconds": round(time.perf_counter() - t0, 2)}
     if report is not None:

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 REASON_COLOURS = {"visibility": "tab:purple", "reachability": "tab:red", "collision": "tab:orange",
-                  "planning": "tab:brown", "budget": "tab:gray"}
+                  "planning": "tab:brown", "budget": "tab:gray", "simulation": "tab:pink"}
 
 
 def _arrow(ax, dock, colour, size=0.05, **kw):

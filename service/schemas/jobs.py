@@ -53,6 +53,11 @@ class SampleSpec(BaseModel):
         return self
 
 
+# core.sim.envs.TASKS, spelt out: the API does not import the core
+SimTask = Literal["PickCube-v1", "StackCube-v1", "PushCube-v1", "PullCube-v1", "LiftPegUpright-v1",
+                  "PegInsertionSide-v1"]
+
+
 class AugmentOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
     threshold: Annotated[float, Field(strict=True, gt=0, lt=2, allow_inf_nan=False)] = 0.1
@@ -61,6 +66,12 @@ class AugmentOptions(BaseModel):
     boundaries: list[Int(ge=0)] | None = None
     scale_frames: bool = False
     planner: Literal["RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar"] = "RRTConnect"
+    # "validate" on the wire; the attribute may not shadow BaseModel.validate
+    validate_mode: Literal["sim"] | None = Field(None, alias="validate", description=(
+        "sim: replay every output episode in ManiSkill and keep only those whose task succeeds (a dataset "
+        "recorded in the simulator, with meta/env_seed); failures are rejected with reason 'simulation'"))
+    sim_task: SimTask | None = Field(None, description="the task to replay in (default: the one the dataset "
+                                                         "was recorded in, its 'dockanywhere_sim' attribute)")
 
 
 class AugmentJobCreate(BaseModel):
@@ -86,7 +97,7 @@ class AugmentJobCreate(BaseModel):
 
     def core_request(self) -> dict[str, Any]:
         """The ``core.request`` dict a worker turns into its AugmentConfig."""
-        body = self.model_dump(mode="json", exclude={"dataset_id"})
+        body = self.model_dump(mode="json", exclude={"dataset_id"}, by_alias=True)
         if self.docks is None:
             body.pop("docks")
         else:
@@ -120,8 +131,7 @@ class EvaluateJobCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     checkpoint_job_id: Annotated[str, Field(min_length=1, max_length=64)]
-    task: Literal["PickCube-v1", "StackCube-v1", "PushCube-v1", "PullCube-v1", "LiftPegUpright-v1",
-                  "PegInsertionSide-v1"] = "PickCube-v1"
+    task: SimTask = "PickCube-v1"
     docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=100)]
     episodes: Int(ge=1, le=1000) = 10
     seed: Int(ge=0, le=2**31 - 1) = 0

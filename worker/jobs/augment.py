@@ -1,8 +1,9 @@
 """An augment job in three steps: start (fan out), one part per source episode, assemble.
 
 start: queue one part per selected source episode (no waiting on subtasks).
-part: augment that episode (``cfg.episodes = (i,)``), upload the part dataset
-and its report; the part that completes the set queues assemble.
+part: augment that episode (``cfg.episodes = (i,)``), with ``validate: sim`` keep
+only its outputs that succeed in the simulator, upload the part dataset and its
+report; the part that completes the set queues assemble.
 assemble: merge the parts in order (``core.merge``: equal to one whole run),
 draw the dock map, upload ``dataset.zarr.zip``, ``dock_map.png`` and, last,
 ``report.json``; mark the job succeeded.
@@ -20,7 +21,7 @@ from pathlib import Path
 from dockanywhere.core.dataset import open_dataset
 from dockanywhere.core.merge import merge_parts
 from dockanywhere.core.pipeline import augment
-from dockanywhere.core.request import augment_config_from_request
+from dockanywhere.core.request import augment_config_from_request, validation_from_request
 from dockanywhere.core.viz.dock_map import plot_dock_map
 from dockanywhere.service import keys
 from dockanywhere.service.queue import TASK_AUGMENT_ASSEMBLE, TASK_AUGMENT_PART
@@ -29,6 +30,8 @@ from dockanywhere.service.uploads import zip_directory
 from ..context import Throttle, WorkerContext, active_job, claim
 
 ASSEMBLE_SHARE = 0.05  # of the progress bar
+# of a validated part: replaying in state mode (~0.5 s an episode) is quick next to planning
+AUGMENT_SHARE = 0.8
 
 
 def _episodes(job) -> list[int]:
@@ -51,19 +54,22 @@ def start(ctx: WorkerContext, job_id: str, send) -> int:
     return len(todo)
 
 
-def _part_progress(ctx: WorkerContext, job, part: int) -> Throttle:
-    """The core's progress within one part, as the job's overall progress."""
+def _part_progress(ctx: WorkerContext, job, part: int, share: tuple[float, float] = (0.0, 1.0)) -> Throttle:
+    """The core's progress within one part, as the job's overall progress; ``share``: the (start, end)
+    of this step within the part (augmentation, then validation)."""
     done = len(ctx.records.parts_done(job.id))
+    lo, hi = share
 
     def report(fraction: float, stage: str) -> bool:
-        overall = (done + fraction) / job.parts_total * (1 - ASSEMBLE_SHARE)
+        overall = (done + lo + fraction * (hi - lo)) / job.parts_total * (1 - ASSEMBLE_SHARE)
         return ctx.records.update_progress(job.id, overall, f"{stage} part {part + 1}/{job.parts_total}")
 
     return Throttle(report, job.id)
 
 
 def run_part(ctx: WorkerContext, job_id: str, part: int, send) -> bool:
-    """Augment one source episode; returns True when this part was computed (False: already there)."""
+    """Augment one source episode (and, with ``validate: sim``, keep the outputs that succeed in the
+    simulator); returns True when this part was computed (False: already there)."""
     job = active_job(ctx, job_id)
     computed = False
     if not ctx.store.exists(keys.part_report(job_id, part)):
@@ -71,10 +77,14 @@ def run_part(ctx: WorkerContext, job_id: str, part: int, send) -> bool:
         source = open_dataset(src_path, desc)
         request = dict(job.params["request"]) | {"episodes": [_episodes(job)[part]]}
         cfg = augment_config_from_request(request)
+        validation = _validation(request, src_path)
+        aug_share = (0.0, 1.0) if validation is None else (0.0, AUGMENT_SHARE)
         with ctx.scratch() as tmp:
             out = Path(tmp) / "part.zarr"
             report = augment(source, out, cfg, progress=False, allow_empty=True,
-                             on_progress=_part_progress(ctx, job, part))
+                             on_progress=_part_progress(ctx, job, part, aug_share))
+            if validation is not None and report["output"] is not None:
+                out, report = _validate(ctx, job, part, validation.task, out, report)
             if report["output"] is not None:
                 zip_directory(out, Path(tmp) / "part.zip")
                 ctx.store.put_file(keys.part_dataset(job_id, part), Path(tmp) / "part.zip")
@@ -84,6 +94,27 @@ def run_part(ctx: WorkerContext, job_id: str, part: int, send) -> bool:
     if ctx.records.complete_part(job_id, part) >= job.parts_total:
         send(TASK_AUGMENT_ASSEMBLE, job_id)
     return computed
+
+
+def _validation(request: dict, src_path: Path):
+    """The request's SimValidation or None, checked before the augmentation's minutes are spent."""
+    validation = validation_from_request(request, src_path)
+    if validation is not None:
+        from dockanywhere.core.sim.validate import require_simulator  # imports no simulator
+
+        require_simulator()
+    return validation
+
+
+def _validate(ctx: WorkerContext, job, part: int, task: str, out: Path, report: dict) -> tuple[Path, dict]:
+    """Replay the part's episodes in ``task``; the dataset of the successes (beside ``out``) and its report.
+    Each part validates its own episodes, so the workers replay in parallel and assemble merges."""
+    from dockanywhere.core.sim.validate import keep_successes  # the simulator loads only for validated jobs
+
+    kept = out.with_name("validated.zarr")
+    report = keep_successes(out, report, task, kept, progress=False, allow_empty=True,
+                            on_progress=_part_progress(ctx, job, part, (AUGMENT_SHARE, 1.0)))
+    return kept, report
 
 
 def _read_json(ctx: WorkerContext, key: str) -> dict:

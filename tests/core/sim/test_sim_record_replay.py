@@ -40,6 +40,14 @@ def env():
 
 
 @pytest.fixture(scope="module")
+def ref_env():
+    """The same env plus the 4x reference camera that replay measures accuracy against."""
+    e = make_env(TASK, reference_scale=4)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
 def recorded(env, tmp_path_factory):
     out = tmp_path_factory.mktemp("rec") / "pick.zarr"
     summary = record(TASK, 2, 0, out, env=env)
@@ -143,3 +151,39 @@ def _without_joints(src, path):
             w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose, point_label=ep.point_label,
                           env_seed=ep.env_seed)
     return open_dataset(path)
+
+
+def test_reference_camera_sees_the_same_surfaces_denser(ref_env):
+    from dockanywhere.core.sim.envs import REFERENCE_UID, reset
+    from dockanywhere.core.sim.observe import Workspace, full_cloud, label_lut
+    from scipy.spatial import cKDTree
+
+    obs, _ = reset(ref_env, 0, (-0.6, 0.05, 0.2))
+    lut = label_lut(ref_env)
+    cam, ref = full_cloud(obs, lut, Workspace()), full_cloud(obs, lut, Workspace(), REFERENCE_UID)
+    assert len(ref.xyz) > 10 * len(cam.xyz)
+    # every camera pixel lies on a surface the reference camera sees (mm depth quantisation aside)
+    assert np.percentile(cKDTree(ref.xyz).query(cam.xyz)[0], 99) < 0.004
+    assert set(np.unique(cam.label)) <= set(np.unique(ref.label))
+
+
+def test_fidelity_targets_against_the_reference_render(recorded, ref_env, tmp_path):
+    """Replaying the source gives the floors (Chamfer of two samplings that share no point; accuracy
+    of exact pixels against the dense render); a link-wise augmented episode at a new dock stays
+    under 3 mm. (Its Chamfer depends on how much of the arm's shoulder enters the crop at that dock,
+    which the source never saw: the 1.5x-floor target is measured over the validation set by
+    scripts/sim_validation.sh, not on one episode.)"""
+    out, _ = recorded
+    src = replay(out, TASK, env=ref_env, episodes=[0])["overall"]
+    assert src["chamfer_mm"]["all"]["median"] < 1.0  # the very pixels the recorder sampled
+    floor = src["chamfer_floor_mm"]["all"]["median"]
+    assert 2.0 < floor < 10.0, floor
+    assert src["accuracy_camera_mm"]["all"]["median"] < 0.5 and src["accuracy_mm"]["all"]["median"] < 2.0
+    cfg = AugmentConfig(sample=SampleSpec(count=1, seed=3), actions=ActionConfig(scale_frames=True), episodes=(0,))
+    augment(open_dataset(out), tmp_path / "aug.zarr", cfg, progress=False)
+    rep = replay(tmp_path / "aug.zarr", TASK, env=ref_env)
+    assert rep["reference_scale"] == 4 and rep["overall"]["success"] == 1
+    aug = rep["overall"]
+    assert aug["accuracy_mm"]["all"]["median"] < 3.0, aug["accuracy_mm"]
+    # the dataset camera's own render is too sparse to tell: a pixel footprint is ~1 cm there
+    assert aug["accuracy_camera_mm"]["all"]["median"] > aug["accuracy_mm"]["all"]["median"]

@@ -172,6 +172,9 @@ def test_another_users_job(stack, dataset_id):
     (b'{"dataset_id": "D", "sample": {"count": 2, "yaw_deg": [10, -10]}}', "yaw_deg"),
     (b'{"dataset_id": "D", "sample": {"count": 2}, "options": {"planner": "magic"}}', "planner"),
     (b'{"dataset_id": "D", "sample": {"count": 2}, "episodes": [99]}', "episodes"),
+    (b'{"dataset_id": "D", "sample": {"count": 2}, "options": {"validate": "bogus"}}', "options.validate"),
+    (b'{"dataset_id": "D", "sample": {"count": 2}, "options": {"validate": "sim", "sim_task": "Doom"}}',
+     "options.sim_task"),
 ])
 def test_bad_job_requests(stack, dataset_id, body, where):
     with stack.client() as c:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
 import zarr
 from conftest import MUG, OTHER_TOKEN, SPECS, upload, wait_job, wait_until, zip_dataset
 from dockanywhere.core.cli import main as cli_main
@@ -145,3 +146,30 @@ def test_augment_train_evaluate_chain(tmp_path, local_stack):
         assert table["task"] == "PickCube-v1" and table["seeds"] == [7]
         assert table["docks"][0]["dock"] == [-0.6, 0.05, 0.1] and table["overall"]["episodes"] == 1
         assert ev["result"]["overall"] == table["overall"]
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # sapien / mani-skill internals under numpy 2
+def test_validated_augment_job(tmp_path, local_stack):
+    """``validate: sim``: each part replays its episodes in ManiSkill on the worker before assemble merges them;
+    a source the simulator did not record (mug) fails the job with one line asking for sim_task."""
+    pytest.importorskip("mani_skill", reason="the simulator is installed by scripts/setup_sim.sh")
+    from dockanywhere.core.sim.record import record
+
+    assert record("PickCube-v1", 2, 0, tmp_path / "pick.zarr")["complete"]
+    with local_stack.client() as c:
+        ds = upload(c, zip_dataset(tmp_path / "pick.zarr", tmp_path / "pick.zip"), describe=None).json()
+        job = wait_job(c, c.post("/v1/jobs/augment", json={
+            "dataset_id": ds["id"], "sample": {"count": 2}, "options": {"scale_frames": True, "validate": "sim"}
+        }).json()["id"])
+        assert job["state"] == "succeeded", (job, local_stack.log_tail())
+        assert job["params"]["request"]["options"]["validate"] == "sim"
+        report = c.get(f"/v1/jobs/{job['id']}/artifacts/report.json").json()
+        assert report["simulation"] == {"task": "PickCube-v1", "replayed": 4, "succeeded": job["result"]["episodes"]}
+        assert report["feasibility"]["simulation"] == f"replayed in PickCube-v1: {job['result']['episodes']} of 4 " \
+                                                      "succeeded"
+        assert [e["frames"][0] for e in report["episodes"]][:1] == [0]
+        mug = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
+        job = wait_job(c, c.post("/v1/jobs/augment", json={
+            "dataset_id": mug["id"], "sample": {"count": 1}, "options": {"validate": "sim"}}).json()["id"])
+        assert job["state"] == "failed" and "give options.sim_task" in job["error"], job

@@ -1,0 +1,92 @@
+"""The ``validate`` / ``sim_task`` augment options without the simulator: parsing, the CLI flags,
+the service's request body, and the merge of validated parts' reports."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import get_args
+
+import pytest
+from dockanywhere.core.cli import augment_request, build_parser, main
+from dockanywhere.core.merge import merge_reports
+from dockanywhere.core.request import SimValidation, augment_config_from_request, validation_from_request
+from dockanywhere.core.sim.envs import TASKS
+from dockanywhere.service.cli import _register
+from dockanywhere.service.schemas.jobs import AugmentJobCreate, SimTask
+
+SHARED = Path(os.environ.get("DOCKANYWHERE_SHARED", "/work/shared"))
+MUG = SHARED / "data/demogen/mug.zarr"
+MUG_YAML = Path(__file__).resolve().parents[1] / "data" / "demogen" / "mug.yaml"
+
+
+def _req(**options) -> dict:
+    return {"sample": {"count": 1}, "options": options}
+
+
+def test_no_validation_by_default():
+    assert validation_from_request({"sample": {"count": 1}}, MUG) is None
+    assert validation_from_request(_req(validate=None, sim_task="PickCube-v1"), MUG) is None
+
+
+def test_unknown_validate_value_names_the_option():
+    for parse in (augment_config_from_request, lambda r: validation_from_request(r, MUG)):
+        with pytest.raises(ValueError, match=r"^options\.validate: expected null or 'sim', got 'bogus'$"):
+            parse(_req(validate="bogus"))
+
+
+def test_unknown_task_names_sim_task():
+    with pytest.raises(ValueError, match=r"^options\.sim_task: unknown task 'Doom-v1'"):
+        augment_config_from_request(_req(validate="sim", sim_task="Doom-v1"))
+    with pytest.raises(ValueError, match="sim_task"):
+        SimValidation("PickCube")
+
+
+def test_a_source_not_recorded_in_the_simulator_needs_sim_task():
+    with pytest.raises(ValueError, match="give options.sim_task") as e:
+        validation_from_request(_req(validate="sim"), MUG)
+    assert "\n" not in str(e.value)
+    assert validation_from_request(_req(validate="sim", sim_task="StackCube-v1"), MUG) == SimValidation("StackCube-v1")
+
+
+def test_cli_refuses_before_augmenting(tmp_path, capsys):
+    rc = main(["augment", str(MUG), "--describe", str(MUG_YAML), "--docks", "1", "--validate", "sim",
+               "--out", str(tmp_path / "out.zarr"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "--sim-task" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_submit_sends_the_options():
+    parser = build_parser(extensions=(_register,))
+    args = parser.parse_args(["submit", "x.zip", "--server", "http://h", "--docks", "2", "--validate", "sim",
+                              "--sim-task", "PickCube-v1"])
+    req = augment_request(args)
+    assert req["options"]["validate"] == "sim" and req["options"]["sim_task"] == "PickCube-v1"
+    body = AugmentJobCreate.model_validate({"dataset_id": "d"} | req).core_request()
+    assert body["options"]["validate"] == "sim" and body["options"]["sim_task"] == "PickCube-v1"
+    augment_config_from_request(body)
+    assert validation_from_request(body, MUG) == SimValidation("PickCube-v1")
+    plain = augment_request(parser.parse_args(["submit", "x.zip", "--server", "http://h", "--docks", "2"]))
+    assert validation_from_request(AugmentJobCreate.model_validate({"dataset_id": "d"} | plain).core_request(),
+                                   MUG) is None
+
+
+def test_the_api_lists_the_core_tasks():
+    assert get_args(SimTask) == tuple(TASKS)
+
+
+def _part(source_episode: int, frames: list[int], succeeded: int, replayed: int) -> dict:
+    eps = [{"source_episode": source_episode, "dock": [0.0, 0.0, 0.0], "frames": f} for f in frames]
+    return {"source": "s", "episodes": eps, "rejected": [], "source_episodes": [{}], "timing": {"simulation": 1.0},
+            "feasibility": {"visibility": "checked", "simulation": f"replayed in PickCube-v1: {succeeded} of "
+                                                                  f"{replayed} succeeded"},
+            "simulation": {"task": "PickCube-v1", "replayed": replayed, "succeeded": succeeded}}
+
+
+def test_merged_parts_add_up_their_simulation_counts():
+    merged = merge_reports([_part(0, [[0, 10]], 1, 2), _part(1, [[0, 5], [5, 12]], 2, 2)], "out")
+    assert merged["simulation"] == {"task": "PickCube-v1", "replayed": 4, "succeeded": 3}
+    assert merged["feasibility"] == {"visibility": "checked", "simulation": "replayed in PickCube-v1: 3 of 4 succeeded"}
+    assert [e["frames"] for e in merged["episodes"]] == [[0, 10], [10, 15], [15, 22]]
+    assert merged["timing"]["simulation"] == 2.0
