@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Issue 4's figures: record N expert demos per task, augment each to 4 sampled docks, replay the
-# source (the Chamfer floor) and the augmented data in ManiSkill; prints one summary per task.
-#   ./scripts/sim_validation.sh [OUT_DIR] [EPISODES]     (default /tmp/dockanywhere-sim, 10)
+# source (the floors) and the augmented data in ManiSkill; prints one summary per task.
+#   ./scripts/sim_validation.sh [OUT_DIR] [EPISODES] [TASKS]   (default /tmp/dockanywhere-sim, 10,
+#                                                               "PickCube-v1 StackCube-v1")
 set -euo pipefail
 cd "$(dirname "$0")/.."
-OUT="${1:-/tmp/dockanywhere-sim}"; N="${2:-10}"
+OUT="${1:-/tmp/dockanywhere-sim}"; N="${2:-10}"; TASKS="${3:-PickCube-v1 StackCube-v1}"
 mkdir -p "$OUT"
-for task in PickCube-v1 StackCube-v1; do
+for task in $TASKS; do
   d="$OUT/$task"; mkdir -p "$d"
   [ -d "$d/source.zarr" ] || .venv/bin/dockanywhere sim record --task "$task" --episodes "$N" --seed 0 \
       --out "$d/source.zarr" > "$d/record.json"

@@ -62,7 +62,9 @@ def broker(settings: Settings) -> tuple[str, dict[str, Any]]:
     for sub in ("queue", "control"):
         (root / sub).mkdir(parents=True, exist_ok=True)
     return "filesystem://", {"data_folder_in": str(root / "queue"), "data_folder_out": str(root / "queue"),
-                             "control_folder": str(root / "control"), "store_processed": False}
+                             "control_folder": str(root / "control"), "store_processed": False,
+                             # kombu's default (1 s) would idle a second before every step of a job's chain
+                             "polling_interval": 0.1}
 
 
 def celery_config(settings: Settings) -> dict[str, Any]:
