@@ -20,9 +20,13 @@ SCALES: dict[str, dict[str, Any]] = {
     "smoke": {"source_episodes": 2, "train_docks": 2, "test_docks": 1, "eval_episodes": 1, "epochs": 2,
               "preset": "simple_dp3", "num_points": 128, "batch_size": 32,
               "overrides": {"down_dims": [32, 64], "diffusion_step_embed_dim": 32}},
-    # the largest these 2-core machines finish in about an hour
-    "cpu": {"source_episodes": 10, "train_docks": 4, "test_docks": 5, "eval_episodes": 4, "epochs": 20,
-            "preset": "simple_dp3", "num_points": 256, "batch_size": 64, "overrides": {}},
+    # the largest these 2-core machines finish in about an hour: the paper's data and docks, a DP3
+    # shrunk to what trains in minutes (the point encoder and UNet narrowed, a higher constant rate:
+    # the settings under which one episode is memorised well enough to succeed closed loop)
+    "cpu": {"source_episodes": 10, "train_docks": 4, "test_docks": 5, "eval_episodes": 3, "epochs": 60,
+            "preset": "simple_dp3", "num_points": 256, "batch_size": 32,
+            "overrides": {"down_dims": [64, 128], "diffusion_step_embed_dim": 32, "pointnet_channels": [32, 64, 128],
+                          "optimizer_lr": 3e-3, "lr_warmup_steps": 50, "lr_scheduler": "constant_with_warmup"}},
     # the paper's settings, for a GPU
     "paper": {"source_episodes": 10, "train_docks": 4, "test_docks": 5, "eval_episodes": 20, "epochs": 3000,
               "preset": "dp3", "num_points": 1024, "batch_size": 128, "overrides": {}},
@@ -111,9 +115,11 @@ def run_experiment(exp: DockingExperiment, out: str | Path, progress: bool = Tru
         result = train(out / data, run_dir, preset=exp.preset, epochs=exp.epochs, batch_size=exp.batch_size,
                        device=exp.device, seed=exp.seed, progress=progress, resume=True, num_points=exp.num_points,
                        config_overrides=exp.overrides or None)
-        factory, attrs, n = dp3_factory(run_dir, device="cpu" if exp.device == "auto" else exp.device)
+        factory, attrs, _ = dp3_factory(run_dir, device="cpu" if exp.device == "auto" else exp.device)
+        # observe as the dataset was recorded (N points by FPS); the policy then subsamples at random to its
+        # own point count, as training did, instead of seeing a sparser FPS it never trained on
         table = evaluate(factory, exp.task, docks, exp.eval_episodes, seed=1000 + exp.seed, attrs=attrs,
-                         num_points=n)
+                         num_points=open_dataset(out / data).num_points)
         arms[name] = {"train": {"episodes": len(open_dataset(out / data).episode_ends),
                                 "samples_per_s": result.samples_per_s, "final_loss": result.final_train_loss},
                       "eval": table}
