@@ -158,6 +158,16 @@ async def poll(url: str, token: str, job_id: str, clients: int, duration_s: floa
             "by_job_state": phases}
 
 
+def _run_async(coro):
+    # The clients share the machine with the server: uvloop (installed with uvicorn[standard]) keeps
+    # the load generator's own event-loop overhead out of the latencies it reports.
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run(coro)
+    return uvloop.run(coro)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--server", help="a running API (default: start a one-machine stack)")
@@ -180,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def run(url: str, token: str) -> dict:
             job_id = args.job or create_job(url, token, args.source, describe, workdir)
-            result = asyncio.run(poll(url, token, job_id, args.clients, args.duration, args.interval))
+            result = _run_async(poll(url, token, job_id, args.clients, args.duration, args.interval))
             with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=10) as c:
                 final = c.get(f"/v1/jobs/{job_id}").json()
             return {"server": url, "started_here": not args.server, "job_id": job_id, "job_final_state":

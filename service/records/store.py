@@ -17,7 +17,7 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Connection, Engine, create_engine, event, func, literal, select, text, update
+from sqlalchemy import Connection, Engine, bindparam, create_engine, event, func, literal, select, text, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.engine import make_url
@@ -38,6 +38,9 @@ from .schemas import DatasetRecord, JobRecord, new_id
 
 DATASETS = DatasetRow.__table__
 JOBS = JobRow.__table__
+# Built once: the status poll is the hot path, and building a select per call costs as much as running it.
+_JOB_BY_ID = select(JOBS).where(JOBS.c.id == bindparam("id"))
+_JOB_OF_OWNER = _JOB_BY_ID.where(JOBS.c.owner == bindparam("owner"))
 PARTS = JobPartRow.__table__
 MAX_PAGE = 1000
 MAX_ERROR_CHARS = 4000
@@ -243,15 +246,16 @@ class Records:
 
     def get_job(self, owner: str, job_id: str) -> JobRecord | None:
         """The job, or None when it does not exist or belongs to another owner."""
-        return self._one_job(JOBS.c.id == job_id, JOBS.c.owner == owner)
+        return self._one_job(_JOB_OF_OWNER, {"id": job_id, "owner": owner})
 
     def get_job_any(self, job_id: str) -> JobRecord | None:
         """The job whoever owns it (for workers, which act on behalf of every owner)."""
-        return self._one_job(JOBS.c.id == job_id)
+        return self._one_job(_JOB_BY_ID, {"id": job_id})
 
-    def _one_job(self, *where: Any) -> JobRecord | None:
-        with self._tx() as conn:
-            row = conn.execute(select(JOBS).where(*where)).mappings().first()
+    def _one_job(self, query, params: dict[str, str]) -> JobRecord | None:
+        # a single-row read needs no explicit transaction: one statement is atomic on its own
+        with self.engine.connect() as conn:
+            row = conn.execute(query, params).mappings().first()
         return JobRecord(**row) if row else None
 
     def list_jobs(
