@@ -115,11 +115,9 @@ def run_experiment(exp: DockingExperiment, out: str | Path, progress: bool = Tru
         result = train(out / data, run_dir, preset=exp.preset, epochs=exp.epochs, batch_size=exp.batch_size,
                        device=exp.device, seed=exp.seed, progress=progress, resume=True, num_points=exp.num_points,
                        config_overrides=exp.overrides or None)
-        factory, attrs, _ = dp3_factory(run_dir, device="cpu" if exp.device == "auto" else exp.device)
-        # observe as the dataset was recorded (N points by FPS); the policy then subsamples at random to its
-        # own point count, as training did, instead of seeing a sparser FPS it never trained on
+        factory, attrs, n = dp3_factory(run_dir, device="cpu" if exp.device == "auto" else exp.device)
         table = evaluate(factory, exp.task, docks, exp.eval_episodes, seed=1000 + exp.seed, attrs=attrs,
-                         num_points=open_dataset(out / data).num_points)
+                         num_points=n)
         arms[name] = {"train": {"episodes": len(open_dataset(out / data).episode_ends),
                                 "samples_per_s": result.samples_per_s, "final_loss": result.final_train_loss},
                       "eval": table}

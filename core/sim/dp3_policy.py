@@ -52,8 +52,11 @@ class DP3SimPolicy:
 
 
 def dp3_factory(run: str | Path, device: str = "cpu") -> tuple[Callable, DatasetAttrs, int]:
-    """Load a run (or an unpacked checkpoint) once; returns ``(factory, attrs, num_points)`` where
-    ``factory(context)`` starts an episode and ``attrs`` is the contract the policy speaks."""
+    """Load a run (or an unpacked checkpoint) once; returns ``(factory, attrs, observe_points)`` where
+    ``factory(context)`` starts an episode, ``attrs`` is the contract the policy speaks and
+    ``observe_points`` the N the environment should sample each cloud to: the training dataset's own
+    (the policy then draws its random subset, as training did; an FPS straight to the model's smaller
+    count would be a differently spread cloud than any it trained on)."""
     from dockanywhere.core.training import load_policy
 
     path = Path(run).expanduser()
@@ -62,8 +65,9 @@ def dp3_factory(run: str | Path, device: str = "cpu") -> tuple[Callable, Dataset
     ds = doc["metadata"]["dataset"]
     attrs = DatasetAttrs.from_dict(ds["attrs"])
     num_points = int(ds["points_per_frame"])
+    observe = int(ds.get("recorded_points_per_frame", num_points))  # runs before it was recorded: as trained
 
     def factory(context) -> DP3SimPolicy:
         return DP3SimPolicy(policy, num_points, seed=int(context.env_seed))
 
-    return factory, attrs, num_points
+    return factory, attrs, observe

@@ -42,6 +42,8 @@ class ContractArrays:
     episodes: np.ndarray
     attrs: DatasetAttrs
     path: str
+    #: points per frame in the dataset itself (N above may be a random subset of them)
+    recorded_points: int = 0
 
     @property
     def num_episodes(self) -> int:
@@ -105,6 +107,7 @@ def load_contract_arrays(
         episodes=np.asarray(sel, dtype=np.int64),
         attrs=ds.attrs,
         path=str(ds.path),
+        recorded_points=ds.num_points,
     )
 
 

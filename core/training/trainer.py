@@ -207,6 +207,7 @@ def _metadata(run: _Run) -> dict[str, Any]:
             "val_windows": 0 if run.val_set is None else len(run.val_set),
             "frames": a.num_frames,
             "points_per_frame": int(a.point_cloud.shape[1]),
+            "recorded_points_per_frame": int(a.recorded_points or a.point_cloud.shape[1]),
             "attrs": a.attrs.to_dict(),  # what the action columns mean (rotation, pos / rot / gripper)
         },
         "training": {

@@ -34,8 +34,8 @@ def test_memorised_episode_succeeds_closed_loop(tmp_path):
         train(tmp_path / "one.zarr", tmp_path / "run", epochs=150, batch_size=32, device="cpu", seed=0,
               progress=False, num_points=256, checkpoint_every=150, config_overrides=overrides)
         factory, attrs, n = dp3_factory(tmp_path / "run")
-        table = evaluate(factory, TASK, [NOMINAL_DOCK], 1, seed, attrs=attrs, num_points=src.num_points, env=env)
+        table = evaluate(factory, TASK, [NOMINAL_DOCK], 1, seed, attrs=attrs, num_points=n, env=env)
     finally:
         env.close()
-    assert n == 256
+    assert n == src.num_points == 1024  # observed as recorded; the policy draws its 256 itself
     assert table["overall"]["success"] == 1, table
