@@ -7,7 +7,8 @@
 
 It uploads the bundled sample (shared/data/demogen/mug.zarr with tests/data/demogen/mug.yaml), queues one
 augment job, then ``--clients`` concurrent clients (asyncio + httpx, one connection each) poll that job for
-``--duration`` seconds, each waiting ``--interval`` seconds between its polls (0.5 s is what
+``--duration`` seconds (each client connects first, then the job is queued and the clock starts),
+each waiting ``--interval`` seconds between its polls (0.5 s is what
 ``dockanywhere submit --wait`` does). It prints one JSON object: request count, throughput, latency
 percentiles in milliseconds and the errors (any non-200 answer or transport failure).
 
@@ -103,17 +104,24 @@ def create_job(url: str, token: str, source: Path, describe: Path | None, workdi
         return r.json()["id"]
 
 
-async def poll(url: str, token: str, job_id: str, clients: int, duration_s: float, interval_s: float) -> dict:
+async def poll(url: str, token: str, get_job_id, clients: int, duration_s: float, interval_s: float) -> dict:
+    """get_job_id: called (in a thread) once every client has connected; returns the job to poll."""
     latencies: list[float] = []
     by_state: dict[str, list[float]] = {}  # latencies by the job state the answer carried
     errors: dict[str, int] = {}
-    stop_at = time.monotonic() + duration_s
+    stop_at = 0.0
     start = asyncio.Event()
+    connected = 0
 
     async def client(i: int) -> None:
+        nonlocal connected
         limits = httpx.Limits(max_connections=1, max_keepalive_connections=1)
         async with httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=10,
                                      limits=limits) as c:
+            # A poller keeps its connection open: connect before the job is queued and the clock starts,
+            # so 50 TCP handshakes at once are not counted as polling latency.
+            await c.get("/healthz")
+            connected += 1
             await start.wait()
             if interval_s:  # spread the clients over one interval instead of firing them all together
                 await asyncio.sleep(interval_s * i / clients)
@@ -134,7 +142,11 @@ async def poll(url: str, token: str, job_id: str, clients: int, duration_s: floa
                     await asyncio.sleep(max(0.0, interval_s - dt))
 
     tasks = [asyncio.create_task(client(i)) for i in range(clients)]
+    while connected < clients and not any(t.done() for t in tasks):
+        await asyncio.sleep(0.01)
+    job_id = await asyncio.to_thread(get_job_id)
     t0 = time.monotonic()
+    stop_at = t0 + duration_s
     start.set()
     await asyncio.gather(*tasks)
     elapsed = time.monotonic() - t0
@@ -150,7 +162,8 @@ async def poll(url: str, token: str, job_id: str, clients: int, duration_s: floa
               for state, v in ((s, sorted(v)) for s, v in by_state.items())}
 
     n_errors = sum(errors.values())
-    return {"requests": len(latencies) + n_errors, "ok": len(latencies), "errors": n_errors, "error_kinds": errors,
+    return {"job_id": job_id, "requests": len(latencies) + n_errors, "ok": len(latencies), "errors": n_errors,
+            "error_kinds": errors,
             "duration_s": round(elapsed, 2), "rps": round((len(latencies) + n_errors) / elapsed, 1),
             "p50_ms": pct(50), "p90_ms": pct(90), "p99_ms": pct(99),
             "max_ms": round(1000 * latencies[-1], 2) if latencies else None,
@@ -189,12 +202,14 @@ def main(argv: list[str] | None = None) -> int:
         workdir = Path(tmp)
 
         def run(url: str, token: str) -> dict:
-            job_id = args.job or create_job(url, token, args.source, describe, workdir)
-            result = _run_async(poll(url, token, job_id, args.clients, args.duration, args.interval))
+            def get_job_id() -> str:
+                return args.job or create_job(url, token, args.source, describe, workdir)
+
+            result = _run_async(poll(url, token, get_job_id, args.clients, args.duration, args.interval))
             with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=10) as c:
-                final = c.get(f"/v1/jobs/{job_id}").json()
-            return {"server": url, "started_here": not args.server, "job_id": job_id, "job_final_state":
-                    final.get("state"), "clients": args.clients, "interval_s": args.interval} | result
+                final = c.get(f"/v1/jobs/{result['job_id']}").json()
+            return {"server": url, "started_here": not args.server, "job_final_state": final.get("state"),
+                    "clients": args.clients, "interval_s": args.interval} | result
 
         if args.server:
             report = run(args.server.rstrip("/"), args.token)

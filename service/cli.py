@@ -41,6 +41,19 @@ def worker_command(concurrency: int = 1) -> list[str]:
             "--concurrency", str(concurrency), "--loglevel", "INFO", "--without-mingle", "--without-gossip"]
 
 
+def _background_priority() -> None:
+    """Run (in the forked child, before exec) the worker beside the API on idle CPU only.
+
+    On a small machine its planning would otherwise stall the API's answers to pollers (measured: p99
+    65-70 ms at nice 10 while a job ran, against ~20 ms idle). SCHED_IDLE yields to any normal
+    process, nice 10 only weighs less; where SCHED_IDLE is refused, nice 19 is the next best.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(19)
+
+
 def _exit_on_signal(signum, _frame) -> None:
     raise SystemExit(128 + signum)
 
@@ -60,9 +73,7 @@ def cmd_serve(args) -> int:
         ready = settings.data_dir / "run" / f"worker-{os.getpid()}.ready"
         ready.unlink(missing_ok=True)
         settings = settings.model_copy(update={"worker_ready_file": ready})
-        # The worker beside the API runs at a lower CPU priority: on a small machine its imports and
-        # planning would otherwise stall the API's answers to pollers (p99 latency).
-        proc = subprocess.Popen(["nice", "-n", "10", *worker_command(args.concurrency)],
+        proc = subprocess.Popen(worker_command(args.concurrency), preexec_fn=_background_priority,
                                 env=os.environ | {"DOCKANYWHERE_WORKER_READY_FILE": str(ready)})
     # uvicorn re-raises the SIGTERM/SIGINT it caught once it has shut down; with the default handler
     # that kills this process before `finally` could stop the worker, leaving it orphaned.

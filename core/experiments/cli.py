@@ -15,6 +15,9 @@ def register(subparsers) -> dict:
     d.add_argument("--test-docks", type=int)
     d.add_argument("--eval-episodes", type=int)
     d.add_argument("--epochs", type=int)
+    d.add_argument("--eval-scenes", choices=["new", "train"], default="new",
+                   help="new: unseen object placements (the paper); train: the source demos' own scenes, so only "
+                        "the dock changes")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--device", default="auto")
     d.add_argument("--out", required=True, help="output folder (datasets, runs, results.md/json, plot)")
@@ -28,7 +31,7 @@ def run(args) -> int:
     exp = DockingExperiment.at_scale(args.scale, task=args.task, source_episodes=args.source_episodes,
                                      train_docks=args.train_docks, test_docks=args.test_docks,
                                      eval_episodes=args.eval_episodes, epochs=args.epochs, seed=args.seed,
-                                     device=args.device)
+                                     device=args.device, eval_scenes=args.eval_scenes)
     from pathlib import Path
 
     run_experiment(exp, args.out, progress=not args.no_progress)

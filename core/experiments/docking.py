@@ -33,6 +33,9 @@ SCALES: dict[str, dict[str, Any]] = {
 }
 
 
+EVAL_SCENES = ("new", "train")
+
+
 @dataclass(frozen=True)
 class DockingExperiment:
     task: str = "PickCube-v1"
@@ -48,8 +51,14 @@ class DockingExperiment:
     overrides: dict = field(default_factory=dict)
     seed: int = 0
     device: str = "auto"
+    #: which scenes each dock is evaluated on: "new" (seeds never recorded, as the paper does: the policy
+    #: must also generalise over object placements) or "train" (the source demos' own seeds: only the
+    #: dock changes, the axis DockAnywhere addresses, and what a small CPU-trained policy can be asked)
+    eval_scenes: str = "new"
 
     def __post_init__(self) -> None:
+        if self.eval_scenes not in EVAL_SCENES:
+            raise ValueError(f"eval_scenes: one of {', '.join(EVAL_SCENES)}, got {self.eval_scenes!r}")
         for name in ("source_episodes", "train_docks", "test_docks", "eval_episodes", "epochs", "num_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
@@ -109,6 +118,7 @@ def run_experiment(exp: DockingExperiment, out: str | Path, progress: bool = Tru
                          progress=progress)
     _combine(out / "source.zarr", out / "augmented.zarr", out / "source_plus_augmented.zarr")
     docks = evaluation_docks(exp)
+    scenes = None if exp.eval_scenes == "new" else rec["seeds"][:exp.eval_episodes]
     arms: dict[str, dict] = {}
     for name, data in (("DP3", "source.zarr"), ("DP3 + DockAnywhere", "source_plus_augmented.zarr")):
         run_dir = out / "runs" / ("source" if name == "DP3" else "dockanywhere")
@@ -117,7 +127,7 @@ def run_experiment(exp: DockingExperiment, out: str | Path, progress: bool = Tru
                        config_overrides=exp.overrides or None)
         factory, attrs, n = dp3_factory(run_dir, device="cpu" if exp.device == "auto" else exp.device)
         table = evaluate(factory, exp.task, docks, exp.eval_episodes, seed=1000 + exp.seed, attrs=attrs,
-                         num_points=n)
+                         num_points=n, env_seeds=scenes)
         arms[name] = {"train": {"episodes": len(open_dataset(out / data).episode_ends),
                                 "samples_per_s": result.samples_per_s, "final_loss": result.final_train_loss},
                       "eval": table}
@@ -160,7 +170,8 @@ def markdown_table(results: dict) -> str:
     e = results["experiment"]
     head = (f"{e['task']}, scale {e['scale']}: {e['source_episodes']} source demos, {e['train_docks']} train "
             f"docks per demo, {e['eval_episodes']} evaluation episodes per dock, {e['preset']} {e['epochs']} "
-            f"epochs, {e['num_points']} points\n\n")
+            f"epochs, {e['num_points']} points, evaluated on {e.get('eval_scenes', 'new')} scenes (seeds "
+            f"{results['arms'][names[0]]['eval']['seeds']})\n\n")
     return head + "\n".join(rows) + "\n"
 
 

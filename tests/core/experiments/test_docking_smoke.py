@@ -37,3 +37,23 @@ def test_smoke_experiment_writes_the_table(tmp_path):
     md = (out / "results.md").read_text()
     assert "| **all docks** |" in md and "DP3 + DockAnywhere" in md
     assert (out / "success_vs_distance.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_train_scenes_evaluate_on_the_recorded_seeds(tmp_path):
+    """--eval-scenes train: every dock is tried on the source demos' own scenes (only the dock changes)."""
+    from dockanywhere.core.cli import main
+
+    out = tmp_path / "exp"
+    assert main(["experiment", "docking", "--scale", "smoke", "--eval-scenes", "train", "--out", str(out),
+                 "--no-progress"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    seeds = res["recorded"]["seeds"][:1]
+    assert all(arm["eval"]["seeds"] == seeds for arm in res["arms"].values())
+    assert f"train scenes (seeds {seeds})" in (out / "results.md").read_text()
+
+
+def test_unknown_eval_scenes_is_refused():
+    from dockanywhere.core.experiments.docking import DockingExperiment
+
+    with pytest.raises(ValueError, match="eval_scenes"):
+        DockingExperiment.at_scale("smoke", eval_scenes="both")
