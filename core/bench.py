@@ -24,8 +24,7 @@ def _copy_time(source: SourceDataset, out: Path, episodes: list[int]) -> float:
     with BackgroundWriter(DatasetWriter(out, source.attrs)) as w:
         for i in episodes:
             ep = source.episode(i)
-            w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose, source_episode=i,
-                          point_label=ep.point_label, joint_pos=ep.joint_pos, env_seed=ep.env_seed)
+            w.add_episode(**ep.written(source_episode=i))
     return (time.perf_counter() - t0) / len(episodes)
 
 

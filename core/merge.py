@@ -66,7 +66,5 @@ def merge_parts(parts: Sequence[tuple[str | os.PathLike | None, dict]], out_path
             if ds.attrs.to_dict() != first.attrs.to_dict():
                 raise AugmentError(f"{path}: its dataset attribute differs from the first part's")
             for ep in ds:
-                w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose,
-                              source_episode=ep.source_episode, point_label=ep.point_label,
-                              joint_pos=ep.joint_pos, env_seed=ep.env_seed)
+                w.add_episode(**ep.written())
     return merge_reports(reports, str(out_path))

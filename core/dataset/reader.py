@@ -80,6 +80,17 @@ class Episode:
         """Gripper command from the action, ``(T,) float32``."""
         return self.attrs.action.gripper_values(self.action)
 
+    def written(self, **changes: Any) -> dict[str, Any]:
+        """The keyword arguments of ``DatasetWriter.add_episode`` that write this episode again, every
+        field it carries; ``changes`` replace fields by name (``action=...``, ``env_seed=None``)."""
+        fields = {"point_cloud": self.point_cloud, "state": self.state, "action": self.action,
+                  "base_pose": self.base_pose, "source_episode": self.source_episode,
+                  "point_label": self.point_label, "joint_pos": self.joint_pos, "env_seed": self.env_seed}
+        unknown = set(changes) - set(fields)
+        if unknown:
+            raise TypeError(f"Episode.written: unknown field {sorted(unknown)[0]!r}")
+        return fields | changes
+
 
 # key -> (required, contract dtype)
 _ARRAYS: dict[str, tuple[bool, str]] = {

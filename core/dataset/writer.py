@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -276,21 +277,14 @@ class DatasetWriter:
         shutil.rmtree(self._tmp, ignore_errors=True)
 
 
-def copy_dataset(src: Any, out_path: str | Path, *, overwrite: bool = False) -> int:
-    """Stream every episode of ``src`` (a SourceDataset) through a DatasetWriter unchanged.
+def copy_dataset(src: Any, out_path: str | Path, *, overwrite: bool = False,
+                 change: Callable[[Any], dict] | None = None) -> int:
+    """Stream every episode of ``src`` (a SourceDataset) through a DatasetWriter, unchanged or with
+    ``change(episode)`` replacing fields by name (see ``Episode.written``).
 
     Returns the number of episodes written. Output actions are absolute world targets.
     """
     with DatasetWriter(out_path, src.attrs, overwrite=overwrite) as w:
         for ep in src:
-            w.add_episode(
-                ep.point_cloud,
-                ep.state,
-                ep.action,
-                base_pose=ep.base_pose,
-                source_episode=ep.source_episode,
-                point_label=ep.point_label,
-                joint_pos=ep.joint_pos,
-                env_seed=ep.env_seed,
-            )
+            w.add_episode(**ep.written(**(change(ep) if change else {})))
         return w.num_episodes

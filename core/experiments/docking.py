@@ -90,12 +90,9 @@ def _combine(source: Path, augmented: Path, out: Path) -> int:
     a, b = open_dataset(source), open_dataset(augmented)
     with DatasetWriter(out, a.attrs, overwrite=True) as w:
         for i, ep in enumerate(a):
-            w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose, source_episode=i,
-                          point_label=ep.point_label, joint_pos=ep.joint_pos, env_seed=ep.env_seed)
+            w.add_episode(**ep.written(source_episode=i))
         for ep in b:
-            w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose,
-                          source_episode=ep.source_episode, point_label=ep.point_label, joint_pos=ep.joint_pos,
-                          env_seed=ep.env_seed)
+            w.add_episode(**ep.written())
         return w.num_episodes
 
 

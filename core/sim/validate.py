@@ -145,9 +145,7 @@ def _replay_all(env, src: SourceDataset, entries: list[dict], task: str, writer:
                            "detail": f"replayed in {task} at its dock: the task did not succeed in "
                                      f"{ep.num_frames} frames"})
         else:
-            writer.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose,
-                               source_episode=ep.source_episode, point_label=ep.point_label,
-                               joint_pos=ep.joint_pos, env_seed=ep.env_seed)
+            writer.add_episode(**ep.written())
             kept.append((entry, t))
         if on_progress:
             on_progress((i + 1) / len(entries), "simulate")

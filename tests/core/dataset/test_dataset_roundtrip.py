@@ -105,3 +105,16 @@ def test_episode_reads_only_its_slice() -> None:
     closed = ds.attrs.gripper_closed_mask(ep.gripper_action())
     assert 30 <= int(np.argmax(closed)) <= 36
     assert ep.point_label is None and ep.joint_pos is None and ep.env_seed is None
+
+
+def test_copy_with_changes_replaces_only_the_named_fields(tmp_path: Path) -> None:
+    src = open_dataset(source("mug"), spec("mug"))
+    out = tmp_path / "seeded.zarr"
+    assert copy_dataset(src, out, change=lambda ep: {"env_seed": 100 + ep.index}) == src.num_episodes
+    back = open_dataset(out)
+    assert [ep.env_seed for ep in back] == [100 + i for i in range(src.num_episodes)]
+    for a, b in zip(src, back, strict=True):
+        np.testing.assert_array_equal(a.point_cloud, b.point_cloud)
+        np.testing.assert_array_equal(a.action, b.action)
+    with pytest.raises(TypeError, match="actions"):
+        src.episode(0).written(actions=None)

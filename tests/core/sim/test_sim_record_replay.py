@@ -17,7 +17,7 @@ import pytest
 
 pytest.importorskip("mani_skill")
 
-from dockanywhere.core.dataset import DatasetWriter, open_dataset  # noqa: E402
+from dockanywhere.core.dataset import copy_dataset, open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
 from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
@@ -25,6 +25,7 @@ from dockanywhere.core.sim.evaluate import ReplayPolicy, ScriptedPolicy, dataset
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
+from sim_helpers import shifted_actions  # noqa: E402
 
 # numpy 2 deprecation notices from sapien / mani-skill internals, once per step
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
@@ -82,20 +83,11 @@ def test_source_replay_succeeds_and_matches(recorded, env, tmp_path):
     assert max(e["state_pos_err_mm"]["max"] for e in rep["episodes"]) < 1.0
 
 
-def _shifted_copy(src_path: Path, out: Path, shift) -> None:
-    src = open_dataset(src_path)
-    with DatasetWriter(out, src.attrs) as w:
-        for ep in src:
-            action = ep.action.copy()
-            action[:, :3] += np.asarray(shift, dtype=np.float32)
-            w.add_episode(ep.point_cloud, ep.state, action, base_pose=ep.base_pose, point_label=ep.point_label,
-                          joint_pos=ep.joint_pos, env_seed=ep.env_seed)
-
-
 def test_actions_shifted_5cm_fail(recorded, env, tmp_path):
     out, _ = recorded
     bad = tmp_path / "bad.zarr"
-    _shifted_copy(out, bad, (0.0, 0.0, 0.05))  # the fingers close 5 cm above the cube
+    # the fingers close 5 cm above the cube
+    copy_dataset(open_dataset(out), bad, change=lambda ep: {"action": shifted_actions(ep, (0.0, 0.0, 0.05))})
     rep = replay(bad, TASK, env=env, episodes=[0])
     assert rep["episodes"][0]["success"] is False
 
@@ -144,12 +136,7 @@ def test_linkwise_editing_beats_the_rigid_edit(recorded, env, tmp_path):
 
 
 def _without_joints(src, path):
-    from dockanywhere.core.dataset import DatasetWriter
-
-    with DatasetWriter(path, src.attrs) as w:
-        for ep in src:
-            w.add_episode(ep.point_cloud, ep.state, ep.action, base_pose=ep.base_pose, point_label=ep.point_label,
-                          env_seed=ep.env_seed)
+    copy_dataset(src, path, change=lambda ep: {"joint_pos": None})
     return open_dataset(path)
 
 

@@ -16,13 +16,14 @@ import pytest
 pytest.importorskip("mani_skill")
 
 from dockanywhere.core.cli import main  # noqa: E402
-from dockanywhere.core.dataset import DatasetWriter, open_dataset  # noqa: E402
+from dockanywhere.core.dataset import copy_dataset, open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
 from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.validate import OBS_STATE, keep_successes  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
+from sim_helpers import shifted_actions  # noqa: E402
 
 # numpy 2 deprecation notices from sapien / mani-skill internals, once per step
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
@@ -60,14 +61,11 @@ def state_env():
 def _shifted_copy(src_path: Path, out: Path, shift, which=None, seeds: bool = True) -> Path:
     """A copy of ``src_path`` whose episodes in ``which`` (default all) have their action targets
     moved by ``shift`` (world m); seeds=False drops meta/env_seed."""
-    src = open_dataset(src_path)
-    with DatasetWriter(out, src.attrs) as w:
-        for ep in src:
-            action = ep.action.copy()
-            if which is None or ep.index in which:
-                action[:, :3] += np.asarray(shift, dtype=np.float32)
-            w.add_episode(ep.point_cloud, ep.state, action, base_pose=ep.base_pose, source_episode=ep.source_episode,
-                          point_label=ep.point_label, joint_pos=ep.joint_pos, env_seed=ep.env_seed if seeds else None)
+    def change(ep) -> dict:
+        moved = {"action": shifted_actions(ep, shift)} if which is None or ep.index in which else {}
+        return moved | ({} if seeds else {"env_seed": None})
+
+    copy_dataset(open_dataset(src_path), out, change=change)
     return out
 
 
