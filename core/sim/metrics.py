@@ -70,55 +70,56 @@ def _nearest(d: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     return cKDTree(cloud).query(d)[0] if len(cloud) else np.full(len(d), np.nan)
 
 
+#: report keys with one value per frame (Chamfer) and one per dataset point (accuracy), metres
+PER_FRAME = ("chamfer_mm", "chamfer_floor_mm")
+PER_POINT = ("accuracy_mm", "accuracy_camera_mm")
+
+
 class FidelityAccumulator:
     """Collects per-frame Chamfer and per-point accuracy (metres) for one or more episodes."""
 
     def __init__(self) -> None:
-        self.chamfer: dict[str, list[float]] = defaultdict(list)
-        self.floor: dict[str, list[float]] = defaultdict(list)
-        self.accuracy: dict[str, list[np.ndarray]] = defaultdict(list)
-        self.accuracy_camera: dict[str, list[np.ndarray]] = defaultdict(list)
+        # report key -> label group -> per-frame floats (PER_FRAME) or per-frame point arrays (PER_POINT)
+        self.values: dict[str, dict[str, list]] = {k: defaultdict(list) for k in PER_FRAME + PER_POINT}
 
     def add_frame(self, data_xyz: np.ndarray, data_label: np.ndarray | None, r: Rendered) -> None:
         """data_*: the dataset's ``(N, 3)`` world points and ``(N,)`` labels (None: only ``all``)."""
         d = np.asarray(data_xyz, dtype=np.float64)
         camera = _nearest(d, r.full_xyz)
         dense = camera if r.dense_xyz is None else _nearest(d, r.dense_xyz)
+        v = self.values
         for g in GROUPS if data_label is not None else ("all",):
             m = group_mask(data_label, g) if data_label is not None else np.ones(len(d), bool)
             rendered = r.sampled_xyz[group_mask(r.sampled_label, g)]
-            self.chamfer[g].append(chamfer_m(d[m], rendered))
-            self.accuracy[g].append(dense[m])
-            self.accuracy_camera[g].append(camera[m])
+            v["chamfer_mm"][g].append(chamfer_m(d[m], rendered))
+            v["accuracy_mm"][g].append(dense[m])
+            v["accuracy_camera_mm"][g].append(camera[m])
             if r.dense_sampled_xyz is not None:
                 other = r.dense_sampled_xyz[group_mask(r.dense_sampled_label, g)]
-                self.floor[g].append(chamfer_m(rendered, other))
-
-    def _series(self):
-        return (("chamfer_mm", self.chamfer), ("chamfer_floor_mm", self.floor), ("accuracy_mm", self.accuracy),
-                ("accuracy_camera_mm", self.accuracy_camera))
+                v["chamfer_floor_mm"][g].append(chamfer_m(rendered, other))
 
     def merge(self, other: FidelityAccumulator) -> None:
-        for (_, mine), (_, theirs) in zip(self._series(), other._series(), strict=True):
-            for g, v in theirs.items():
-                mine[g].extend(v)
+        for key, per_group in other.values.items():
+            for g, v in per_group.items():
+                self.values[key][g].extend(v)
 
     def summary(self) -> dict:
         """``{chamfer_mm | chamfer_floor_mm: {group: {median, p95, frames}},
         accuracy_mm | accuracy_camera_mm: {group: {median, p95, mean, points}}}``."""
-        out: dict = {}
-        for key, per_group in self._series():
-            out[key] = {}
-            for g, v in per_group.items():
-                if key.startswith("chamfer"):
-                    c = np.asarray(v, dtype=np.float64)
-                    c = c[np.isfinite(c)] * 1000.0
-                    out[key][g] = _stats(c) | {"frames": int(len(c))}
-                else:
-                    a = np.concatenate(v) * 1000.0 if v else np.zeros(0)
-                    a = a[np.isfinite(a)]
-                    out[key][g] = _stats(a) | {"mean": _r(a.mean()) if len(a) else None, "points": int(len(a))}
-        return out
+        return {key: {g: (_frame_summary if key in PER_FRAME else _point_summary)(v) for g, v in per_group.items()}
+                for key, per_group in self.values.items()}
+
+
+def _frame_summary(values: list[float]) -> dict:
+    c = np.asarray(values, dtype=np.float64)
+    c = c[np.isfinite(c)] * 1000.0
+    return _stats(c) | {"frames": int(len(c))}
+
+
+def _point_summary(values: list[np.ndarray]) -> dict:
+    a = np.concatenate(values) * 1000.0 if values else np.zeros(0)
+    a = a[np.isfinite(a)]
+    return _stats(a) | {"mean": _r(a.mean()) if len(a) else None, "points": int(len(a))}
 
 
 def _r(x: float) -> float:
