@@ -3,24 +3,8 @@ by Selenium against a live one-machine stack (embedded broker, local store, a wo
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from conftest import MUG, TOKEN, upload, wait_job, zip_dataset
-
-CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
-CHROME_FLAGS = (
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--disable-dev-shm-usage",
-    "--window-size=1280,1100",
-)
 
 # Everything the assertions need, read in one script: the page re-renders its table every 2 s.
 READ_PAGE = """
@@ -41,30 +25,7 @@ return {
 """
 
 
-def _browser(tmp_path: Path):
-    for path, pkg in ((CHROMIUM, "chromium"), (CHROMEDRIVER, "chromium-driver")):
-        if not path.exists():
-            pytest.fail(f"{path} is missing: apt-get install -y {pkg}")
-    try:
-        from selenium import webdriver
-        from selenium.webdriver.chrome.service import Service
-    except ImportError:
-        pytest.fail("selenium is not installed (pip install 'selenium>=4.20')")
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = str(CHROMIUM)
-    for flag in CHROME_FLAGS:
-        opts.add_argument(flag)
-    profile = tmp_path / "chrome-profile"
-    profile.mkdir()
-    opts.add_argument(f"--user-data-dir={profile}")
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    # An explicit driver path: Selenium Manager never runs (it would try to download one).
-    return webdriver.Chrome(
-        service=Service(str(CHROMEDRIVER), log_output=str(tmp_path / "chromedriver.log")), options=opts
-    )
-
-
-def test_status_page_shows_a_finished_job(tmp_path, local_stack):
+def test_status_page_shows_a_finished_job(tmp_path, local_stack, chromium):
     from selenium.webdriver.support.ui import WebDriverWait
 
     stack = local_stack
@@ -77,29 +38,26 @@ def test_status_page_shows_a_finished_job(tmp_path, local_stack):
         assert job["state"] == "succeeded", (job, stack.log_tail())
         report = c.get(f"/v1/jobs/{job['id']}/artifacts/report.json").json()
 
-    driver = _browser(tmp_path)
+    driver = chromium(window=(1280, 1100))
+    driver.get(f"{stack.url}/#token={TOKEN}&job={job['id']}")
+    assert driver.title == "DockAnywhere jobs"
+
+    def rendered(d):
+        page = d.execute_script(READ_PAGE, job["id"])
+        img = page["image"]
+        return page if page["row"] and page["report"] and img and img["complete"] and img["width"] > 0 else None
+
     try:
-        driver.get(f"{stack.url}/#token={TOKEN}&job={job['id']}")
-        assert driver.title == "DockAnywhere jobs"
-
-        def rendered(d):
-            page = d.execute_script(READ_PAGE, job["id"])
-            img = page["image"]
-            return page if page["row"] and page["report"] and img and img["complete"] and img["width"] > 0 else None
-
-        try:
-            page = WebDriverWait(driver, 30, poll_frequency=0.2).until(rendered)
-        except Exception:
-            driver.save_screenshot(str(tmp_path / "status-page-timeout.png"))
-            pytest.fail(
-                f"the page never rendered the job: {driver.execute_script(READ_PAGE, job['id'])}\n"
-                f"{driver.get_log('browser')}"
-            )
-        shot = tmp_path / "status-page.png"
-        assert driver.save_screenshot(str(shot)) and shot.stat().st_size > 10_000
-        browser_log = driver.get_log("browser")
-    finally:
-        driver.quit()
+        page = WebDriverWait(driver, 30, poll_frequency=0.2).until(rendered)
+    except Exception:
+        driver.save_screenshot(str(tmp_path / "status-page-timeout.png"))
+        pytest.fail(
+            f"the page never rendered the job: {driver.execute_script(READ_PAGE, job['id'])}\n"
+            f"{driver.get_log('browser')}"
+        )
+    shot = tmp_path / "status-page.png"
+    assert driver.save_screenshot(str(shot)) and shot.stat().st_size > 10_000
+    browser_log = driver.get_log("browser")
 
     assert page["error"] == ""
     # the jobs table: [short id, kind, state, progress, stage or error, created]
@@ -143,7 +101,7 @@ def _wait_page(driver, tmp_path, until, what: str) -> dict:
         pytest.fail(f"the page never showed {what}: {driver.execute_script(READ_DETAIL)}")
 
 
-def test_status_page_shows_train_failures_and_mistakes_in_words(tmp_path, local_stack):
+def test_status_page_shows_train_failures_and_mistakes_in_words(tmp_path, local_stack, chromium):
     stack = local_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
@@ -156,36 +114,33 @@ def test_status_page_shows_train_failures_and_mistakes_in_words(tmp_path, local_
         failed = wait_job(c, r.json()["id"])
         assert failed["state"] == "failed", failed
 
-    driver = _browser(tmp_path)
-    try:
-        driver.get(f"{stack.url}/#token={TOKEN}&job={train['id']}")
-        page = _wait_page(
-            driver,
-            tmp_path,
-            lambda p: p["summary"] and p["image"] and p["image"]["width"] > 0,
-            "the train job's summary and loss curve",
-        )
-        assert page["heading"] == f"job {train['id']} (succeeded)"
-        assert "1 epochs" in page["summary"] and "final loss" in page["summary"], page
+    driver = chromium(window=(1280, 1100))
+    driver.get(f"{stack.url}/#token={TOKEN}&job={train['id']}")
+    page = _wait_page(
+        driver,
+        tmp_path,
+        lambda p: p["summary"] and p["image"] and p["image"]["width"] > 0,
+        "the train job's summary and loss curve",
+    )
+    assert page["heading"] == f"job {train['id']} (succeeded)"
+    assert "1 epochs" in page["summary"] and "final loss" in page["summary"], page
 
-        driver.get(f"{stack.url}/#token={TOKEN}&job={failed['id']}")
-        driver.refresh()
-        page = _wait_page(driver, tmp_path, lambda p: p["failure"], "the failed job's reason")
-        assert page["failure"] == "It failed: " + failed["error"]
-        bar = driver.execute_script(
-            "return document.querySelector(arguments[0]).value", f'tr.job[data-id="{failed["id"]}"] progress'
-        )
-        assert bar == 1  # a failed job's bar is full (in the failed colour), not left where it stopped
+    driver.get(f"{stack.url}/#token={TOKEN}&job={failed['id']}")
+    driver.refresh()
+    page = _wait_page(driver, tmp_path, lambda p: p["failure"], "the failed job's reason")
+    assert page["failure"] == "It failed: " + failed["error"]
+    bar = driver.execute_script(
+        "return document.querySelector(arguments[0]).value", f'tr.job[data-id="{failed["id"]}"] progress'
+    )
+    assert bar == 1  # a failed job's bar is full (in the failed colour), not left where it stopped
 
-        driver.get(f"{stack.url}/#token={TOKEN}&job=0123456789abcdef")
-        driver.refresh()
-        page = _wait_page(driver, tmp_path, lambda p: p["failure"], "the unknown job in words")
-        assert page["failure"] == "job 0123456789abcdef was not found (or belongs to another token)"
+    driver.get(f"{stack.url}/#token={TOKEN}&job=0123456789abcdef")
+    driver.refresh()
+    page = _wait_page(driver, tmp_path, lambda p: p["failure"], "the unknown job in words")
+    assert page["failure"] == "job 0123456789abcdef was not found (or belongs to another token)"
 
-        driver.execute_script("localStorage.clear()")
-        driver.get(f"{stack.url}/#token=wrong&job={train['id']}")
-        driver.refresh()
-        page = _wait_page(driver, tmp_path, lambda p: p["error"], "the wrong token in words")
-        assert "token was not accepted" in page["error"] and "undefined" not in page["error"]
-    finally:
-        driver.quit()
+    driver.execute_script("localStorage.clear()")
+    driver.get(f"{stack.url}/#token=wrong&job={train['id']}")
+    driver.refresh()
+    page = _wait_page(driver, tmp_path, lambda p: p["error"], "the wrong token in words")
+    assert "token was not accepted" in page["error"] and "undefined" not in page["error"]
