@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMOGEN = ROOT / "data" / "demogen"  # the real samples the project ships
+DEMOGEN_SPECS = ROOT / "tests" / "data" / "demogen"  # their describe files
 
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 CHROME_FLAGS = (
@@ -53,3 +59,38 @@ def chromium(tmp_path: Path) -> Iterator[Callable[..., object]]:
     yield make
     for d in drivers:
         d.quit()
+
+
+@dataclass
+class DemogenAugmented:
+    """One DemoGen sample augmented to 4 sampled docks (seed 0) by the CLI; read-only for tests."""
+
+    name: str
+    source: Path
+    spec: Path
+    out: Path
+    report_path: Path
+    report: dict = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.report = json.loads(self.report_path.read_text())
+
+
+@pytest.fixture(scope="session")
+def demogen_augmented(tmp_path_factory) -> Callable[[str], DemogenAugmented]:
+    """``demogen_augmented(name)``: the sample ``name`` (mug, flower, egg) augmented once per session."""
+    from dockanywhere.core.cli import main
+
+    done: dict[str, DemogenAugmented] = {}
+
+    def get(name: str) -> DemogenAugmented:
+        if name not in done:
+            tmp = tmp_path_factory.mktemp(f"{name}-augmented")
+            src, spec = DEMOGEN / f"{name}.zarr", DEMOGEN_SPECS / f"{name}.yaml"
+            out, rep = tmp / "out.zarr", tmp / "r.json"
+            args = ["augment", str(src), "--docks", "4", "--seed", "0", "--out", str(out), "--report", str(rep)]
+            assert main([*args, "--describe", str(spec), "--no-progress"]) == 0
+            done[name] = DemogenAugmented(name, src, spec, out, rep)
+        return done[name]
+
+    return get

@@ -12,7 +12,7 @@ def register(subparsers) -> dict:
         "--scale",
         choices=["smoke", "cpu", "paper"],
         default="smoke",
-        help="smoke: minutes on 2 CPU cores; cpu: about an hour per task here; paper: the paper's settings (GPU)",
+        help="smoke: minutes on 2 CPU cores; cpu: one to two hours per task here; paper: the paper's settings (GPU)",
     )
     d.add_argument(
         "--arms",
@@ -33,12 +33,19 @@ def register(subparsers) -> dict:
     d.add_argument("--device", default="auto")
     d.add_argument("--out", required=True, help="output folder (datasets, runs, results.md/json, plot)")
     d.add_argument("--no-progress", action="store_true")
+    m = sub.add_parser(
+        "merge", help="one table from docking runs that split the arms between them (same task, docks, seeds)"
+    )
+    m.add_argument("results", nargs="+", help="results.json of each run")
+    m.add_argument("--out", required=True, help="folder for the merged results.json, results.md and plot")
     return {"experiment": run}
 
 
 def run(args) -> int:
     from pathlib import Path
 
+    if args.experiment == "merge":
+        return _merge(args)
     from .docking import DockingExperiment, run_experiment
 
     exp = DockingExperiment.at_scale(
@@ -56,5 +63,24 @@ def run(args) -> int:
         arms=tuple(a.strip() for a in args.arms.split(",")) if args.arms else None,
     )
     run_experiment(exp, args.out, progress=not args.no_progress)
+    print(Path(args.out, "results.md").read_text())
+    return 0
+
+
+def _merge(args) -> int:
+    import json
+    from pathlib import Path
+
+    from .docking import ARMS
+    from .report import merge_results, write_results
+
+    parts = []
+    for f in args.results:
+        try:
+            parts.append(json.loads(Path(f).read_text()))
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{f}: not a readable results.json ({e})") from None
+    merged = merge_results(parts, ARMS)
+    write_results(merged, args.out)
     print(Path(args.out, "results.md").read_text())
     return 0

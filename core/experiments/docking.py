@@ -23,7 +23,6 @@ Outputs in ``out``: ``results.json`` (protocol + rows), ``results.md`` and ``suc
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -31,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from .report import markdown_table, plot_success
+from ..policies.dp3.configuration import CPU_OVERRIDES
+from .report import write_results
 
 ARMS = ("dp3", "dp3+translation", "dp3+dockanywhere", "dp3+dockanywhere+placements")
 CONDITIONS = ("source_dock", "train_docks", "unseen_docks")
@@ -55,26 +55,19 @@ SCALES: dict[str, dict[str, Any]] = {
         "eval_max_steps": 20,
         "overrides": {"down_dims": [32, 64], "diffusion_step_embed_dim": 32},
     },
-    # the largest these 2-core machines finish in about an hour per task: the paper's data and docks, a DP3
-    # narrowed to what trains in minutes (point encoder and UNet narrowed, a higher constant rate)
+    # the largest these 2-core machines finish in about two hours per task (less with the arms run as two
+    # processes and merged): the paper's data and docks, a DP3 narrowed to what trains in minutes on a CPU
     "cpu": {
         "source_episodes": 10,
         "train_docks": 4,
         "unseen_docks": 5,
-        "placements": 3,
+        "placements": 6,
         "eval_episodes": 20,
-        "optimizer_steps": 4000,
+        "optimizer_steps": 6000,
         "preset": "simple_dp3",
         "num_points": 256,
         "batch_size": 32,
-        "overrides": {
-            "down_dims": [64, 128],
-            "diffusion_step_embed_dim": 32,
-            "pointnet_channels": [32, 64, 128],
-            "optimizer_lr": 3e-3,
-            "lr_warmup_steps": 50,
-            "lr_scheduler": "constant_with_warmup",
-        },
+        "overrides": {**CPU_OVERRIDES, "lr_warmup_steps": 50},
     },
     # the paper's settings, for a GPU: 2000 epochs of the source demos' data, given to every arm as steps
     "paper": {
@@ -353,9 +346,7 @@ def run_experiment(exp: DockingExperiment, out: str | Path, progress: bool = Tru
         "rows": rows,
         "arms": arms,
     }
-    (out / "results.json").write_text(json.dumps(results, indent=1, default=str))
-    (out / "results.md").write_text(markdown_table(results))
-    plot_success(results, out / "success_vs_distance.png")
+    write_results(results, out)
     return results
 
 

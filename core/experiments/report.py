@@ -1,11 +1,17 @@
 """The docking experiment's table (markdown, beside the paper's) and its plot of success against
-dock distance, both from ``results.json``'s dict."""
+dock distance, both from ``results.json``'s dict; merging runs that split the arms between them."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+
+from ..atomic import write_text_atomic
+
+#: the protocol fields that may differ between runs of one experiment that split its arms
+_PER_ARM = ("optimizer_steps",)
 
 #: the paper's Table (five ManiSkill tasks, five docking points, overall success rate %)
 PAPER_OVERALL = {"dp3": "DP3 17.8%", "dp3+translation": "DP3+DemoGen 74.2%", "dp3+dockanywhere": "DockAnywhere 78.9%"}
@@ -93,3 +99,44 @@ def plot_success(results: dict, path: str | Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return Path(path)
+
+
+def write_results(results: dict, out: str | Path) -> None:
+    """``results.json``, ``results.md`` and ``success_vs_distance.png`` in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "results.json", json.dumps(results, indent=1, default=str))
+    write_text_atomic(out / "results.md", markdown_table(results))
+    plot_success(results, out / "success_vs_distance.png")
+
+
+def merge_results(parts: list[dict], arm_order: tuple[str, ...] = ()) -> dict:
+    """One results dict from runs of the same experiment that each ran some of its arms (e.g. on two
+    machines at once). The protocols must be equal apart from the arms; an arm may appear in one run
+    only. Rows and arms follow ``arm_order`` (then the runs' order)."""
+    if not parts:
+        raise ValueError("merge: no results given")
+
+    def common(p: dict) -> dict:
+        proto = {k: v for k, v in p["protocol"].items() if k not in _PER_ARM}
+        proto["experiment"] = {k: v for k, v in proto["experiment"].items() if k != "arms"}
+        return proto
+
+    first = common(parts[0])
+    for i, p in enumerate(parts[1:], start=2):
+        if common(p) != first:
+            diff = sorted(k for k in first if first[k] != common(p).get(k))
+            raise ValueError(f"merge: results {i} is another experiment (protocol differs in {', '.join(diff)})")
+    arms: dict[str, dict] = {}
+    for i, p in enumerate(parts, start=1):
+        for arm, summary in p["arms"].items():
+            if arm in arms:
+                raise ValueError(f"merge: arm {arm!r} is in more than one of the results (again in {i})")
+            arms[arm] = summary
+    order = [a for a in arm_order if a in arms] + [a for a in arms if a not in arm_order]
+    rows = sorted((r for p in parts for r in p["rows"]), key=lambda r: order.index(r["arm"]))
+    protocol = {**parts[0]["protocol"]}
+    protocol["optimizer_steps"] = {a: s for p in parts for a, s in p["protocol"]["optimizer_steps"].items()}
+    protocol["optimizer_steps"] = {a: protocol["optimizer_steps"][a] for a in order}
+    protocol["experiment"] = {**protocol["experiment"], "arms": order}
+    return {"protocol": protocol, "rows": rows, "arms": {a: arms[a] for a in order}}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -21,36 +20,15 @@ ROOT = Path(__file__).resolve().parents[2]
 DEMOGEN = ROOT / "data" / "demogen"
 # the independent checker lives outside the project, beside it when present
 CHECKER = Path(os.environ.get("DOCKANYWHERE_SHARED", ROOT.parent / "shared")) / "tools" / "check_dataset.py"
-SPECS = Path(__file__).resolve().parents[1] / "data" / "demogen"
 # DemoGen's hand-made motion/skill boundaries (data/demogen/README.md)
 HAND_MADE = {"mug": [0, 5, 39, 46], "flower": [0, 6, 68, 83], "egg": [0, 7]}
 
 
 @pytest.fixture(scope="module", params=["mug", "flower", "egg"])
-def augmented(request, tmp_path_factory):
-    name = request.param
-    tmp = tmp_path_factory.mktemp(name)
-    out, rep = tmp / "out.zarr", tmp / "r.json"
-    code = main(
-        [
-            "augment",
-            str(DEMOGEN / f"{name}.zarr"),
-            "--docks",
-            "4",
-            "--seed",
-            "0",
-            "--out",
-            str(out),
-            "--report",
-            str(rep),
-            "--describe",
-            str(SPECS / f"{name}.yaml"),
-            "--no-progress",
-        ]
-    )
-    assert code == 0
-    src = open_dataset(DEMOGEN / f"{name}.zarr", load_description(SPECS / f"{name}.yaml"))
-    return name, src, out, json.loads(rep.read_text()), rep
+def augmented(request, demogen_augmented):
+    aug = demogen_augmented(request.param)
+    src = open_dataset(aug.source, load_description(aug.spec))
+    return aug.name, src, aug.out, aug.report, aug.report_path
 
 
 def dp3_load(path: Path) -> dict:

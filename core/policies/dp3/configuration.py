@@ -219,6 +219,17 @@ PRESETS: dict[str, dict[str, Any]] = {
     "simple_dp3": {"down_dims": (128, 256, 384), "blocks_per_level": 1, "mid_blocks": 1},
 }
 
+#: overrides of ``simple_dp3`` that train in minutes on a CPU (~0.75 M parameters): a narrowed point
+#: encoder and UNet and a higher constant learning rate after a short warm-up
+CPU_OVERRIDES: dict[str, Any] = {
+    "down_dims": (64, 128),
+    "diffusion_step_embed_dim": 32,
+    "pointnet_channels": (32, 64, 128),
+    "optimizer_lr": 3e-3,
+    "lr_warmup_steps": 10,
+    "lr_scheduler": "constant_with_warmup",
+}
+
 
 def make_config(preset: str, state_dim: int, action_dim: int, **overrides: Any) -> DP3Config:
     """A :class:`DP3Config` from a preset name (``dp3`` or ``simple_dp3``) with field overrides."""

@@ -13,6 +13,7 @@ import pytest
 pytest.importorskip("mani_skill")
 
 from dockanywhere.core.dataset import open_dataset  # noqa: E402
+from dockanywhere.core.policies.dp3.configuration import CPU_OVERRIDES  # noqa: E402
 from dockanywhere.core.sim.dp3_policy import dp3_factory  # noqa: E402
 from dockanywhere.core.sim.envs import NOMINAL_DOCK, make_env  # noqa: E402
 from dockanywhere.core.sim.evaluate import evaluate  # noqa: E402
@@ -29,14 +30,7 @@ def test_memorised_episode_succeeds_closed_loop(tmp_path):
         record(TASK, 1, 0, tmp_path / "one.zarr", env=env)
         src = open_dataset(tmp_path / "one.zarr")
         seed = int(src.episode(0).env_seed)
-        overrides = dict(
-            down_dims=[64, 128],
-            diffusion_step_embed_dim=32,
-            pointnet_channels=[32, 64, 128],
-            optimizer_lr=3e-3,
-            lr_warmup_steps=10,
-            lr_scheduler="constant_with_warmup",
-        )
+        overrides = CPU_OVERRIDES
         train(
             tmp_path / "one.zarr",
             tmp_path / "run",

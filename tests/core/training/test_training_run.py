@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 from dockanywhere.core.policies.dp3 import DP3Policy
+from dockanywhere.core.policies.dp3.configuration import CPU_OVERRIDES
 from dockanywhere.core.training import bench_training, latest_checkpoint, load_contract_arrays, load_policy, train
 from dockanywhere.core.training.evaluate import open_loop_errors
 from safetensors.torch import load_file
@@ -132,14 +133,7 @@ def test_resume_continues_from_saved_step_and_matches_uninterrupted(finished_run
 def test_tiny_model_overfits_two_real_episodes_under_1cm(tmp_path):
     """2 mug episodes (63 frames each, 128 points): open-loop position error of the EMA policy < 1 cm."""
     t0 = time.perf_counter()
-    overrides = dict(
-        down_dims=[64, 128],
-        diffusion_step_embed_dim=32,
-        pointnet_channels=[32, 64, 128],
-        optimizer_lr=3e-3,
-        lr_warmup_steps=10,
-        lr_scheduler="constant_with_warmup",
-    )
+    overrides = CPU_OVERRIDES
     result = train(
         MUG,
         tmp_path,

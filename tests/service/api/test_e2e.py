@@ -164,16 +164,11 @@ def test_augment_train_evaluate_chain(tmp_path, local_stack):
         for doc in (tmp_path / "ckpt").rglob("*.json"):
             assert stack.env["DOCKANYWHERE_DATA_DIR"] not in doc.read_text(), doc
 
-        r = c.post(
-            "/v1/jobs/evaluate",
-            json={
-                "checkpoint_job_id": job["id"],
-                "task": "PickCube-v1",
-                "docks": [[-0.6, 0.05, 0.1]],
-                "episodes": 2,
-                "seed": 7,
-            },
-        )
+        def evaluate(episodes: int):
+            body = {"checkpoint_job_id": job["id"], "task": "PickCube-v1", "docks": [[-0.6, 0.05, 0.1]], "seed": 7}
+            return c.post("/v1/jobs/evaluate", json={**body, "episodes": episodes})
+
+        r = evaluate(2)
         assert r.status_code == 202, r.text
         seen = []
         ev = wait_until(
@@ -196,16 +191,7 @@ def test_augment_train_evaluate_chain(tmp_path, local_stack):
         assert viewer.status_code == 200 and "Plotly.newPlot" in viewer.text
 
         # a cancel stops an evaluation at its next episode: no results, the worker says it stopped
-        r = c.post(
-            "/v1/jobs/evaluate",
-            json={
-                "checkpoint_job_id": job["id"],
-                "task": "PickCube-v1",
-                "docks": [[-0.6, 0.05, 0.1]],
-                "episodes": 20,
-                "seed": 7,
-            },
-        )
+        r = evaluate(20)
         wait_until(
             lambda: c.get(f"/v1/jobs/{r.json()['id']}").json()["stage"].startswith("episode 1/20"),
             300,
