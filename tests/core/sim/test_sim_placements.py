@@ -3,6 +3,7 @@ ManiSkill renders the moved cube, the task still succeeds, and overlapping place
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -114,3 +115,24 @@ def test_replay_policy_evaluation_rebuilds_the_moved_objects(pick):
         case_objects=dataset_case_objects(src),
     )
     assert table["overall"]["success"] == table["overall"]["episodes"] == 2
+
+
+@pytest.mark.parametrize("task", ["PickCube-v1", "StackCube-v1"])
+def test_ten_demos_at_two_docks_times_two_placements_still_succeed(task, tmp_path):
+    """10 expert demos augmented to 2 sampled docks x 2 sampled placements (the cubes moved up to 8 cm and
+    +-45 deg), every output replayed in ManiSkill (``--validate sim``, state only): the task's own
+    success for >= 95 % of them."""
+    from dockanywhere.core.cli import main
+
+    src, rep = _record(task, 10, tmp_path), tmp_path / "report.json"
+    args = ["augment", str(src), "--docks", "2", "--placements", "2", "--seed", "0", "--scale-frames"]
+    args += ["--validate", "sim", "--out", str(tmp_path / "aug.zarr"), "--report", str(rep), "--no-progress"]
+    assert main(args) == 0
+    report = json.loads(rep.read_text())
+    sim = report["simulation"]
+    # 40 requested; docks and placements that fail a check are refused before the simulator (StackCube:
+    # a moved cube that would overlap the other one), and a source episode may run out of proposals
+    assert sim["replayed"] >= 30, report["rejected"]
+    assert sim["succeeded"] >= 0.95 * sim["replayed"], sim
+    assert len(report["episodes"]) == sim["succeeded"]
+    assert all(any(any(v) for v in e["placement"].values()) for e in report["episodes"])
