@@ -12,6 +12,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from .docks.placements import (
     placement_report,
 )
 from .docks.proposals import SampleSpec, sample_docks
-from .parallel import augment_in_child, open_pool
+from .parallel import open_pool, run_in_child
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .synthesis.actions import SKILL, ActionConfig, GeneratedActions, check_steps, generate_actions
@@ -390,6 +391,13 @@ def run_source_episode(
     return summary, results
 
 
+def _augment_in_child(source, cfg: AugmentConfig, robot: RobotModel, index: int) -> tuple[dict, list, dict[str, float]]:
+    """``(summary, results, stage seconds)`` of one source episode, in a pool process."""
+    timer = Timer()
+    summary, results = run_source_episode(source, index, cfg, robot, timer)
+    return summary, results, dict(timer.total)
+
+
 def _swept(points: np.ndarray, centres: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Which points lie inside any sphere of any frame.
 
@@ -512,9 +520,9 @@ def augment(
 
     pooled = workers > 1 and len(indices) > 1
     # the pool is forked before the writer thread exists (a fork copies no running thread)
-    pool = open_pool(source, cfg, robot, min(workers, len(indices))) if pooled else None
+    pool = open_pool(partial(_augment_in_child, source, cfg, robot), min(workers, len(indices))) if pooled else None
     try:
-        batches = pool.imap(augment_in_child, indices) if pooled else None
+        batches = pool.imap(run_in_child, indices) if pooled else None
         writer = BackgroundWriter(DatasetWriter(out_path, attrs, overwrite=overwrite))
         with writer:
             t_prev = time.perf_counter()
