@@ -11,6 +11,8 @@ import json
 import os
 import sys
 
+from .vocabulary import Planner
+
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
     FileNotFoundError,
@@ -80,7 +82,7 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-fine-motion", action="store_true", help="skills are only the near-target frames")
     g.add_argument("--boundaries", type=_ints, metavar="0,S1,M2,S2", help="manual segment starts")
     g.add_argument("--scale-frames", action="store_true", help="scale motion frame counts with path length")
-    g.add_argument("--planner", default="RRTConnect")
+    g.add_argument("--planner", choices=list(Planner), default=Planner.RRT_CONNECT, help="OMPL planner of the motions")
     g.add_argument("--episodes", type=_ints, help="only these source episodes")
     g.add_argument(
         "--workers",

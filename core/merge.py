@@ -16,8 +16,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .dataset import DatasetWriter, open_dataset
-from .docks.feasibility import SIMULATION, simulation_summary
+from .docks.feasibility import simulation_summary
 from .pipeline import AugmentError, nothing_accepted
+from .vocabulary import RefusalReason
 
 
 def merge_reports(reports: Sequence[dict], output: str | None) -> dict:
@@ -38,15 +39,17 @@ def merge_reports(reports: Sequence[dict], output: str | None) -> dict:
     merged["feasibility"] = dict(reports[0].get("feasibility", {}))
     if reports[0].get("warnings"):  # about the source, the same in every part
         merged["warnings"] = list(reports[0]["warnings"])
-    sims = [rep[SIMULATION] for rep in reports if rep.get(SIMULATION)]
+    sims = [rep[RefusalReason.SIMULATION] for rep in reports if rep.get(RefusalReason.SIMULATION)]
     if sims:  # each part validated its own episodes (core.sim.validate): the counts add up
         sim = {
             "task": sims[0]["task"],
             "replayed": sum(s["replayed"] for s in sims),
             "succeeded": sum(s["succeeded"] for s in sims),
         }
-        merged[SIMULATION] = sim
-        merged["feasibility"][SIMULATION] = simulation_summary(sim["task"], sim["succeeded"], sim["replayed"])
+        merged[RefusalReason.SIMULATION] = sim
+        merged["feasibility"][RefusalReason.SIMULATION] = simulation_summary(
+            sim["task"], sim["succeeded"], sim["replayed"]
+        )
     merged["output"] = output
     return merged
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import atomic, frames
 from .dataset import BackgroundWriter, DatasetError, DatasetWriter, SourceDataset
-from .docks.feasibility import BUDGET, PLACEMENT, PLANNING, VISIBILITY, Infeasible, VisibilityConfig, check_visibility
+from .docks.feasibility import Infeasible, VisibilityConfig, check_visibility
 from .docks.placements import (
     PlacementSpec,
     check_placement,
@@ -31,8 +31,9 @@ from .docks.proposals import SampleSpec, sample_docks
 from .parallel import open_pool, run_in_child
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
-from .synthesis.actions import SKILL, ActionConfig, GeneratedActions, check_steps, generate_actions
+from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
 from .synthesis.observations import SyntheticEpisode, synthesize
+from .vocabulary import RefusalReason, SegmentKind
 
 # "write" runs on the writer thread, overlapping the next episode's work; the
 # main thread only waits ("write_wait") when the writer falls behind.
@@ -267,7 +268,7 @@ class EpisodeAugmenter:
             )
         checks = {}
         with self.timer("visibility"):
-            checks[VISIBILITY] = self._visibility(syn, gen)
+            checks[RefusalReason.VISIBILITY] = self._visibility(syn, gen)
         placed = objT = None
         if self.cfg.placements.active:
             placed = dict(placement or {})
@@ -292,7 +293,7 @@ class EpisodeAugmenter:
         objs, masks = self.parsed.objects, self.parsed.masks
         targets, src_occ, new_occ = [], [], []
         for seg in gen.segments:
-            if seg["kind"] != "skill":
+            if seg["kind"] != SegmentKind.SKILL:
                 continue
             o = seg["output"][0]
             t = int(gen.source_frame[o])
@@ -323,13 +324,13 @@ class EpisodeAugmenter:
         (explicit)."""
         spec = self.cfg.placements
         want = self.cfg.sample.count * spec.per_dock if self.cfg.sample is not None else None
-        if self.parsed.segments[0].kind == SKILL:
+        if self.parsed.segments[0].kind == SegmentKind.SKILL:
             # the start pose must be carried with the base, yet a skill keeps its world poses
             on_result(
                 {
                     "source_episode": self.index,
                     "dock": None,
-                    "reason": PLANNING,
+                    "reason": RefusalReason.PLANNING,
                     "detail": "the episode starts inside a skill segment: there is no leading motion to "
                     "carry the start pose with the base (try a smaller --threshold)",
                 }
@@ -346,7 +347,7 @@ class EpisodeAugmenter:
                 {
                     "source_episode": self.index,
                     "dock": None,
-                    "reason": BUDGET,
+                    "reason": RefusalReason.BUDGET,
                     "detail": f"accepted {got} of {want} outputs after {tried} dock proposals (budget {tried})",
                 }
             )
@@ -366,7 +367,7 @@ class EpisodeAugmenter:
                 if spec.active:
                     res["placement"] = placement_report(placement)
                 on_result(res)
-                dock_refusals = 0 if e.reason == PLACEMENT or got else dock_refusals + 1
+                dock_refusals = 0 if e.reason == RefusalReason.PLACEMENT or got else dock_refusals + 1
                 if dock_refusals >= 3:
                     break
             if got >= spec.per_dock or (room is not None and got >= room):
@@ -587,7 +588,7 @@ def nothing_accepted(rejected: list[dict]) -> str:
     counts: dict[str, int] = defaultdict(int)
     for r in rejected:
         counts[r["reason"]] += 1
-    first = next((r for r in rejected if r["reason"] != BUDGET), rejected[0] if rejected else None)
+    first = next((r for r in rejected if r["reason"] != RefusalReason.BUDGET), rejected[0] if rejected else None)
     why = ", ".join(f"{n} {k}" for k, n in counts.items())
     detail = f"; first: {first['reason']}: {first['detail']}" if first else ""
     return f"no dock was accepted ({why}){detail}"

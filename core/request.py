@@ -33,6 +33,7 @@ from .pipeline import AugmentConfig
 from .planning import PlannerConfig
 from .sim.envs import TASKS
 from .synthesis.actions import ActionConfig
+from .vocabulary import Planner
 
 OPTION_DEFAULTS: dict[str, Any] = {
     "threshold": 0.1,
@@ -40,7 +41,7 @@ OPTION_DEFAULTS: dict[str, Any] = {
     "fine_motion": True,
     "boundaries": None,
     "scale_frames": False,
-    "planner": "RRTConnect",
+    "planner": Planner.RRT_CONNECT,
     "validate": None,
     "sim_task": None,
     "export": None,

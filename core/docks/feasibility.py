@@ -18,15 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import frames
-
-VISIBILITY = "visibility"
-REACHABILITY = "reachability"
-COLLISION = "collision"
-PLANNING = "planning"
-BUDGET = "budget"
-SIMULATION = "simulation"
-PLACEMENT = "placement"
-REASONS = (VISIBILITY, REACHABILITY, COLLISION, PLANNING, BUDGET, SIMULATION, PLACEMENT)
+from ..vocabulary import RefusalReason
 
 
 def simulation_summary(task: str, succeeded: int, replayed: int) -> str:
@@ -35,13 +27,14 @@ def simulation_summary(task: str, succeeded: int, replayed: int) -> str:
 
 
 class Infeasible(Exception):
-    """A dock cannot host this episode. reason: one of ``REASONS``; detail: one line."""
+    """A dock cannot host this episode. reason: a :class:`RefusalReason` (or its word); detail: one line."""
 
-    def __init__(self, reason: str, detail: str):
-        if reason not in REASONS:
-            raise ValueError(f"unknown rejection reason {reason!r}")
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
+    def __init__(self, reason: RefusalReason | str, detail: str):
+        try:
+            self.reason = RefusalReason(reason)
+        except ValueError:
+            raise ValueError(f"unknown rejection reason {reason!r}") from None
+        super().__init__(f"{self.reason}: {detail}")
         self.detail = detail
 
 
@@ -107,5 +100,7 @@ def check_visibility(
     src = min(visible_fraction(camera, t, o, cfg) for t, o in zip(target_pts, src_occ, strict=True))
     new = min(visible_fraction(camera, t, o, cfg) for t, o in zip(target_pts, new_occ, strict=True))
     if new < cfg.min_visible_ratio * src:
-        raise Infeasible(VISIBILITY, f"target visible {new:.0%} of its points vs {src:.0%} at the source dock")
+        raise Infeasible(
+            RefusalReason.VISIBILITY, f"target visible {new:.0%} of its points vs {src:.0%} at the source dock"
+        )
     return {"source": src, "new": new}

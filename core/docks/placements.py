@@ -22,7 +22,8 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from .. import frames
-from .feasibility import PLACEMENT, Infeasible
+from ..vocabulary import RefusalReason
+from .feasibility import Infeasible
 
 #: an object moved by nothing: how a placement names "stays"
 Placement = Mapping[str, tuple[float, float, float]]
@@ -184,7 +185,7 @@ def check_placement(
             outside = hull.find_simplex(obj[:, :2]) < 0
             if outside.any():
                 raise Infeasible(
-                    PLACEMENT,
+                    RefusalReason.PLACEMENT,
                     f"{names[k]} would leave the table area the source shows "
                     f"({int(outside.sum())} of {len(obj)} points outside)",
                 )
@@ -196,7 +197,9 @@ def check_placement(
         for other, q in others:
             d, _ = tree.query(q, distance_upper_bound=clearance + 1e-9)
             if np.isfinite(d).any():
-                raise Infeasible(PLACEMENT, f"{names[k]} would overlap {other} (closer than {clearance * 1000:.0f} mm)")
+                raise Infeasible(
+                    RefusalReason.PLACEMENT, f"{names[k]} would overlap {other} (closer than {clearance * 1000:.0f} mm)"
+                )
 
 
 def placement_report(placement: Placement) -> dict[str, list[float]]:

@@ -7,8 +7,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import frames
+from ..vocabulary import SegmentKind
 from .objects import MotionMasks, ObjectConfig, SceneObjects, find_objects, held_intervals, motion_masks
-from .segments import SKILL, Segment, SegmentConfig, contact_anchors, segment_trajectory, segments_from_boundaries
+from .segments import Segment, SegmentConfig, contact_anchors, segment_trajectory, segments_from_boundaries
 
 
 class ParseError(ValueError):
@@ -48,7 +49,7 @@ class ParsedEpisode:
 
     @property
     def skills(self) -> list[Segment]:
-        return [s for s in self.segments if s.kind == SKILL]
+        return [s for s in self.segments if s.kind == SegmentKind.SKILL]
 
     def skill_target(self, seg: Segment, points0: np.ndarray) -> int | None:
         """Index into ``objects`` of what skill ``seg`` acts on (None when unknown).
@@ -123,7 +124,7 @@ def parse_episode(episode, attrs, cfg: ParseConfig) -> ParsedEpisode:
     else:
         split = segment_trajectory(act[:, :3, 3], _step_rotation(act), grip, anchors, seg_cfg)
         segments, notes = split.segments, split.notes
-    if not any(s.kind == SKILL for s in segments):
+    if not any(s.kind == SegmentKind.SKILL for s in segments):
         raise ParseError(
             f"episode {episode.index}: no skill segment (the end effector never comes within "
             f"{seg_cfg.threshold} m of a target); give manual boundaries"

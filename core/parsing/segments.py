@@ -34,21 +34,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MOTION = "motion"
-SKILL = "skill"
+from ..vocabulary import SegmentKind
 
 
 @dataclass(frozen=True)
 class Segment:
     """Frames ``[start, stop)`` of one episode, of kind motion or skill."""
 
-    kind: str
+    kind: SegmentKind
     start: int
     stop: int
     stage: int | None = None  # index of the stage (anchor) a skill belongs to
 
     def __post_init__(self) -> None:
-        if self.kind not in (MOTION, SKILL):
+        if self.kind not in tuple(SegmentKind):
             raise ValueError(f"segment kind must be motion or skill, got {self.kind!r}")
         if not 0 <= self.start < self.stop:
             raise ValueError(f"segment frames [{self.start}, {self.stop}) are empty or negative")
@@ -221,19 +220,19 @@ def segment_trajectory(
     cursor = 0
     for a, b in skills:
         if a > cursor:
-            segments.append(Segment(MOTION, cursor, a))
+            segments.append(Segment(SegmentKind.MOTION, cursor, a))
         in_run = np.nonzero(near[a:b])[0] + a
         stage = int(np.argmin(dist[in_run].min(axis=0)))
-        segments.append(Segment(SKILL, a, b, stage))
+        segments.append(Segment(SegmentKind.SKILL, a, b, stage))
         cursor = b
     if cursor < T:
         if segments:
             # After the last stage there is no target to plan towards: the
             # retreat stays with the last skill, in the world frame.
             last = segments.pop()
-            segments.append(Segment(SKILL, last.start, T, last.stage))
+            segments.append(Segment(SegmentKind.SKILL, last.start, T, last.stage))
         else:
-            segments.append(Segment(MOTION, cursor, T))
+            segments.append(Segment(SegmentKind.MOTION, cursor, T))
     return Segmentation(segments, notes)
 
 
@@ -253,8 +252,8 @@ def segments_from_boundaries(boundaries: list[int], num_frames: int) -> list[Seg
     stops = b[1:] + [num_frames]
     out = []
     for i, (a, z) in enumerate(zip(b, stops, strict=True)):
-        kind = MOTION if i % 2 == 0 else SKILL
-        out.append(Segment(kind, a, z, i // 2 if kind == SKILL else None))
+        kind = SegmentKind.MOTION if i % 2 == 0 else SegmentKind.SKILL
+        out.append(Segment(kind, a, z, i // 2 if kind == SegmentKind.SKILL else None))
     return out
 
 

@@ -20,9 +20,10 @@ import numpy as np
 from .. import frames
 from ..robot.collision import CollisionChecker
 from ..robot.model import RobotModel
+from ..vocabulary import Planner, RefusalReason
 
 #: Planners of ``ompl.geometric`` that :class:`PlannerConfig` accepts (when the module has them).
-PLANNERS = ("RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar")
+PLANNERS = tuple(Planner)
 #: metres of end-effector motion counted per radian of end-effector rotation in retiming
 ROT_WEIGHT_M_PER_RAD = 0.1
 # A straight joint-space path is kept when its end-effector path is at most this
@@ -31,9 +32,9 @@ CHORD_SLACK = 1.3
 
 
 class PlanningError(RuntimeError):
-    """No valid path: ``reason`` is "collision" (start/goal/base invalid) or "planning"."""
+    """No valid path: ``reason`` is collision (start/goal/base invalid) or planning."""
 
-    def __init__(self, reason: str, detail: str) -> None:
+    def __init__(self, reason: RefusalReason, detail: str) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason, self.detail = reason, detail
 
@@ -45,7 +46,7 @@ class PlannerConfig:
     (``simplifyMax``'s B-spline smoothing costs ~5x more checks); resolution: largest joint step
     (rad) between checked states; seed: OMPL RNG seed."""
 
-    planner: str = "RRTConnect"
+    planner: str = Planner.RRT_CONNECT
     time_limit_s: float = 0.5
     simplify: bool = True
     resolution: float = 0.02
@@ -84,11 +85,11 @@ def densify(path, resolution: float) -> np.ndarray:
 
 def _check_endpoints(checker: CollisionChecker, q_start: np.ndarray, q_goal: np.ndarray) -> None:
     if checker.base_in_collision():
-        raise PlanningError("collision", "the robot base at this dock is inside scene points")
+        raise PlanningError(RefusalReason.COLLISION, "the robot base at this dock is inside scene points")
     ok = checker.valid_batch(np.stack([q_start, q_goal]))
     for name, q, good in (("start", q_start, ok[0]), ("goal", q_goal, ok[1])):
         if not good:
-            raise PlanningError("collision", f"{name} configuration is invalid: {checker.why_invalid(q)}")
+            raise PlanningError(RefusalReason.COLLISION, f"{name} configuration is invalid: {checker.why_invalid(q)}")
 
 
 def plan_joint_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig | None = None) -> np.ndarray:
@@ -122,7 +123,7 @@ def plan_joint_path(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConf
     path = densify(_ompl_solve(checker, q_start, q_goal, cfg), cfg.resolution)
     path[0], path[-1] = q_start, q_goal
     if not checker.valid_batch(path).all():
-        raise PlanningError("planning", "the OMPL path failed dense re-verification")
+        raise PlanningError(RefusalReason.PLANNING, "the OMPL path failed dense re-verification")
     return path
 
 
@@ -209,7 +210,7 @@ def _ompl_solve(checker: CollisionChecker, q_start, q_goal, cfg: PlannerConfig) 
     ss.setPlanner(getattr(og, cfg.planner)(si))
     ss.solve(cfg.time_limit_s)
     if not ss.haveExactSolutionPath():
-        raise PlanningError("planning", f"{cfg.planner} found no path within {cfg.time_limit_s} s")
+        raise PlanningError(RefusalReason.PLANNING, f"{cfg.planner} found no path within {cfg.time_limit_s} s")
     path = ss.getSolutionPath()
     if cfg.simplify:
         og.PathSimplifier(si).ropeShortcutPath(path)

@@ -11,6 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+from ..vocabulary import SegmentKind
+
 
 def _dock(text: str) -> tuple[float, float, float]:
     try:
@@ -176,7 +178,7 @@ def _picture(args) -> dict:
     if not 0 <= args.episode < len(report["episodes"]):
         raise ValueError(f"--episode: the report has {len(report['episodes'])} episodes")
     ep = report["episodes"][args.episode] | {"index": args.episode}
-    skill = next(s for s in ep["segments"] if s["kind"] == "skill")
+    skill = next(s for s in ep["segments"] if s["kind"] == SegmentKind.SKILL)
     frame = args.frame if args.frame is not None else sum(skill["output"]) // 2
     return {"picture": str(plot_three(args.source, args.augmented, ep, frame, args.task, args.out)), "frame": frame}
 

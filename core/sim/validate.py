@@ -19,8 +19,9 @@ import time
 from collections.abc import Callable
 
 from dockanywhere.core.dataset import DatasetError, DatasetWriter, Episode, SourceDataset, open_dataset
-from dockanywhere.core.docks.feasibility import SIMULATION, simulation_summary
+from dockanywhere.core.docks.feasibility import simulation_summary
 from dockanywhere.core.pipeline import AugmentError
+from dockanywhere.core.vocabulary import RefusalReason
 
 from .control import sim_action
 from .envs import base_pose, make_env, placement_of, reset, task_spec
@@ -81,20 +82,21 @@ def _updated(
     episodes, cursor = [], 0
     for entry, t in kept:
         n = entry["frames"][1] - entry["frames"][0]
-        checks = dict(entry.get("checks") or {}) | {SIMULATION: f"succeeded at frame {t}"}
+        checks = dict(entry.get("checks") or {}) | {RefusalReason.SIMULATION: f"succeeded at frame {t}"}
         episodes.append(entry | {"frames": [cursor, cursor + n], "checks": checks})
         cursor += n
     n_all = len(kept) + len(failed)
     timing = dict(report.get("timing") or {})
-    timing[SIMULATION] = round(seconds, 4)
+    timing[RefusalReason.SIMULATION] = round(seconds, 4)
     if "total" in timing:
         timing["total"] = round(timing["total"] + seconds, 4)
     return report | {
         "episodes": episodes,
         "rejected": list(report.get("rejected", [])) + failed,
         "timing": timing,
-        "feasibility": dict(report.get("feasibility") or {}) | {SIMULATION: simulation_summary(task, len(kept), n_all)},
-        SIMULATION: {"task": task, "replayed": n_all, "succeeded": len(kept)},
+        "feasibility": dict(report.get("feasibility") or {})
+        | {RefusalReason.SIMULATION: simulation_summary(task, len(kept), n_all)},
+        RefusalReason.SIMULATION: {"task": task, "replayed": n_all, "succeeded": len(kept)},
         "output": output,
     }
 
@@ -161,7 +163,7 @@ def _replay_all(
                 {
                     "source_episode": entry.get("source_episode", ep.source_episode),
                     "dock": entry.get("dock"),
-                    "reason": SIMULATION,
+                    "reason": RefusalReason.SIMULATION,
                     "detail": f"replayed in {task} at its dock: the task did not succeed in {ep.num_frames} frames",
                 }
             )

@@ -20,11 +20,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import frames
-from ..docks.feasibility import COLLISION, PLANNING, REACHABILITY, Infeasible
+from ..docks.feasibility import Infeasible
 from ..parsing.parse import ParsedEpisode
-from ..parsing.segments import MOTION, SKILL
 from ..planning import PlannerConfig, PlanningError, plan_joint_path, plan_segment, scaled_frame_count
 from ..robot import CollisionChecker, RobotModel
+from ..vocabulary import RefusalReason, SegmentKind
 from .contacts import check_skill_collisions, target_labels
 
 
@@ -65,7 +65,9 @@ def _ik_start(robot: RobotModel, parsed: ParsedEpisode, source_dock, dock, joint
         D = frames.dock_displacement(source_dock, dock)
         res = robot.ik(D @ parsed.action_poses[0], dock, robot.neutral)
     if not res.ok:
-        raise Infeasible(REACHABILITY, f"start pose has no IK solution (off by {res.pos_err * 1000:.1f} mm)")
+        raise Infeasible(
+            RefusalReason.REACHABILITY, f"start pose has no IK solution (off by {res.pos_err * 1000:.1f} mm)"
+        )
     return res.q
 
 
@@ -73,14 +75,16 @@ def _skill_joints(robot: RobotModel, poses: np.ndarray, dock, q_prev: np.ndarray
     first = robot.ik(poses[0], dock, q_prev)
     if not first.ok:
         raise Infeasible(
-            REACHABILITY,
+            RefusalReason.REACHABILITY,
             f"skill {seg.start}-{seg.stop}: frame {seg.start} has no IK solution "
             f"from this dock (off by {first.pos_err * 1000:.0f} mm)",
         )
     q, ok = robot.ik_trajectory(poses, dock, first.q)
     if not ok.all():
         bad = seg.start + int(np.nonzero(~ok)[0][0])
-        raise Infeasible(REACHABILITY, f"skill {seg.start}-{seg.stop}: frame {bad} has no IK solution from this dock")
+        raise Infeasible(
+            RefusalReason.REACHABILITY, f"skill {seg.start}-{seg.stop}: frame {bad} has no IK solution from this dock"
+        )
     return q
 
 
@@ -107,33 +111,38 @@ def generate_actions(
         return src if M is None else M @ src
 
     if checker.base_in_collision():
-        raise Infeasible(COLLISION, "the base at this dock overlaps scene points (dock inside an obstacle)")
+        raise Infeasible(
+            RefusalReason.COLLISION, "the base at this dock overlaps scene points (dock inside an obstacle)"
+        )
     segs = parsed.segments
     q_start = _ik_start(robot, parsed, source_dock, dock, joint_pos)
     skill_q = {}
     q_prev = q_start
     for seg in segs:
-        if seg.kind == SKILL:
+        if seg.kind == SegmentKind.SKILL:
             skill_q[seg.start] = _skill_joints(robot, skill_poses(seg), dock, q_prev, seg)
             q_prev = skill_q[seg.start][-1]
     endpoints = [q_start] + [q[0] for q in skill_q.values()] + [q[-1] for q in skill_q.values()]
     checker.allow_contacts(endpoints, labels=target_labels(parsed))
     if not checker.is_valid(q_start):
         raise Infeasible(
-            COLLISION, f"the carried start configuration collides at this dock ({checker.why_invalid(q_start)})"
+            RefusalReason.COLLISION,
+            f"the carried start configuration collides at this dock ({checker.why_invalid(q_start)})",
         )
     check_skill_collisions(checker, parsed, skill_q)
     poses, joints, src_frames, out_segs = [], [], [], []
     cursor, q_prev = 0, q_start
     for i, seg in enumerate(segs):
-        if seg.kind == SKILL:
+        if seg.kind == SegmentKind.SKILL:
             q = skill_q[seg.start]
             poses.append(skill_poses(seg))
             src_frames.append(np.arange(seg.start, seg.stop))
         else:
             nxt = segs[i + 1] if i + 1 < len(segs) else None
             if nxt is None:  # the parser never ends on motion; a manual split might
-                raise Infeasible(PLANNING, f"motion {seg.start}-{seg.stop} has no following skill to plan towards")
+                raise Infeasible(
+                    RefusalReason.PLANNING, f"motion {seg.start}-{seg.stop} has no following skill to plan towards"
+                )
             q_goal = skill_q[nxt.start][0]
             q = _plan(robot, checker, parsed, seg, q_prev, q_goal, dock, include_start=(i == 0), cfg=cfg)
             poses.append(robot.fk(q, dock))
@@ -143,7 +152,7 @@ def generate_actions(
         cursor += len(q)
         q_prev = q[-1]
     poses = np.concatenate(poses)
-    if segs[0].kind == MOTION:
+    if segs[0].kind == SegmentKind.MOTION:
         # exactly the carried start pose, not its IK solution's FK (within IK tolerance)
         poses[0] = frames.dock_displacement(source_dock, dock) @ parsed.action_poses[0]
     return GeneratedActions(poses, np.concatenate(joints), np.concatenate(src_frames), out_segs)
@@ -158,7 +167,7 @@ def _plan(robot, checker, parsed, seg, q_a, q_b, dock, *, include_start: bool, c
             n = scaled_frame_count(path, robot, dock, n, float(frames.pose_step_lengths(src).sum()))
         return plan_segment(checker, q_a, q_b, n, include_start=include_start, cfg=cfg.planner)
     except PlanningError as e:
-        reason = COLLISION if e.reason == COLLISION else PLANNING
+        reason = RefusalReason.COLLISION if e.reason == RefusalReason.COLLISION else RefusalReason.PLANNING
         raise Infeasible(reason, f"motion {seg.start}-{seg.stop}: {e.detail}") from None
 
 
@@ -172,10 +181,10 @@ def check_steps(new_positions: np.ndarray, source_positions: np.ndarray, factor:
     if len(new) and new.max() > factor * src + 1e-6:
         t = int(np.argmax(new))
         raise Infeasible(
-            PLANNING,
+            RefusalReason.PLANNING,
             f"end effector would jump {new.max() * 1000:.0f} mm at output frame {t + 1} "
             f"(limit {factor:g} x the source's largest step, {src * 1000:.0f} mm)",
         )
 
 
-__all__ = ["ActionConfig", "GeneratedActions", "generate_actions", "check_steps", "MOTION", "SKILL"]
+__all__ = ["ActionConfig", "GeneratedActions", "generate_actions", "check_steps"]

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..docks.feasibility import COLLISION, Infeasible
+from ..docks.feasibility import Infeasible
 from ..parsing.parse import ParsedEpisode
 from ..parsing.segments import Segment
 from ..robot import CollisionChecker
+from ..vocabulary import RefusalReason
 
 
 def target_labels(parsed: ParsedEpisode) -> set[int]:
@@ -34,7 +35,7 @@ def skill_labels(parsed: ParsedEpisode, seg: Segment) -> set[int]:
 
 
 def check_skill_collisions(checker: CollisionChecker, parsed: ParsedEpisode, skill_q: dict[int, np.ndarray]) -> None:
-    """Raise ``Infeasible(COLLISION)`` naming the first skill frame whose configuration collides.
+    """Raise ``Infeasible(RefusalReason.COLLISION)`` naming the first skill frame whose configuration collides.
 
     skill_q: skill start frame -> ``(L, dof)`` joints (rad) of that skill's frames at the checker's dock.
     """
@@ -45,7 +46,7 @@ def check_skill_collisions(checker: CollisionChecker, parsed: ParsedEpisode, ski
         if not ok.all():
             bad = int(np.nonzero(~ok)[0][0])
             raise Infeasible(
-                COLLISION,
+                RefusalReason.COLLISION,
                 f"skill {seg.start}-{seg.stop}: frame {seg.start + bad} collides at this "
                 f"dock ({own.why_invalid(q[bad])})",
             )

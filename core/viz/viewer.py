@@ -44,7 +44,6 @@ HEADING_M = 0.15
 PLAY_FRAME_MS = 100
 PLOTLY_HALF_FOV = np.pi / 8  # plotly.js's 3-D perspective: 45 degrees vertical
 SYNTH_COLOUR = "#c2185b"  # the synthesized side's path and dock: a colour no label uses
-MOTION_KIND, SKILL_KIND = "motion", "skill"
 
 
 @dataclass(frozen=True)

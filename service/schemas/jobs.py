@@ -6,6 +6,7 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
+from dockanywhere.core.vocabulary import Planner
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from ..vocabulary import JobKind, JobState
@@ -85,7 +86,7 @@ class AugmentOptions(BaseModel):
     fine_motion: bool = True
     boundaries: list[Annotated[Int, Field(ge=0)]] | None = None
     scale_frames: bool = False
-    planner: Literal["RRTConnect", "RRTstar", "AORRTC", "RRT", "InformedRRTstar"] = "RRTConnect"
+    planner: Planner = Planner.RRT_CONNECT
     # "validate" on the wire; the attribute may not shadow BaseModel.validate
     validate_mode: Literal["sim"] | None = Field(
         None,

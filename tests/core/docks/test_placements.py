@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from dockanywhere.core import frames
-from dockanywhere.core.docks.feasibility import PLACEMENT, Infeasible
+from dockanywhere.core.docks.feasibility import Infeasible
 from dockanywhere.core.docks.placements import (
     PlacementSpec,
     check_placement,
@@ -14,6 +14,7 @@ from dockanywhere.core.docks.placements import (
     placement_proposals,
 )
 from dockanywhere.core.request import placements_from_request
+from dockanywhere.core.vocabulary import RefusalReason
 
 
 def test_parse_placement_reads_several_objects():
@@ -86,7 +87,7 @@ def test_placement_onto_another_object_is_refused_with_a_reason():
     onto = object_motions({"cubeA": (0.08, 0.0, 0.0)}, names, centres)
     with pytest.raises(Infeasible, match="cubeA would overlap cubeB") as e:
         check_placement(pts, labels, [2, 3], names, onto, 0.005)
-    assert e.value.reason == PLACEMENT
+    assert e.value.reason == RefusalReason.PLACEMENT
     off = object_motions({"cubeB": (0.45, 0.0, 0.0)}, names, centres)
     with pytest.raises(Infeasible, match="cubeB would leave the table"):
         check_placement(pts, labels, [2, 3], names, off, 0.005)

@@ -11,11 +11,12 @@ pytest.importorskip("mani_skill")
 from dockanywhere.core.dataset import open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
 from dockanywhere.core.parsing.parse import ParseConfig, parse_episode  # noqa: E402
-from dockanywhere.core.parsing.segments import SKILL, gripper_events  # noqa: E402
+from dockanywhere.core.parsing.segments import gripper_events  # noqa: E402
 from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.expert import STYLES  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
+from dockanywhere.core.vocabulary import SegmentKind  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 TASKS = ("PickCube-v1", "StackCube-v1")
@@ -55,7 +56,7 @@ def test_first_skill_within_three_frames_of_the_threshold_rule(recorded, style):
     for i in range(src.num_episodes):
         ep = src.episode(i)
         parsed = parse_episode(ep, src.attrs, ParseConfig())
-        first = next(s for s in parsed.segments if s.kind == SKILL)
+        first = next(s for s in parsed.segments if s.kind == SegmentKind.SKILL)
         assert first.start > 0
         assert abs(first.start - _rule_start(ep)) <= 3, (style, i, first.start, _rule_start(ep))
 

@@ -11,13 +11,13 @@ import pytest
 pytest.importorskip("mani_skill")
 
 from dockanywhere.core.dataset import copy_dataset, open_dataset  # noqa: E402
-from dockanywhere.core.docks.feasibility import PLACEMENT  # noqa: E402
 from dockanywhere.core.docks.placements import PlacementSpec  # noqa: E402
 from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
+from dockanywhere.core.vocabulary import RefusalReason  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 DOCK = (-0.64, -0.05, -0.1)
@@ -92,7 +92,7 @@ def test_stacking_placement_onto_the_other_cube_is_refused(tmp_path):
     report = augment(ds, tmp_path / "out.zarr", cfg, progress=False, allow_empty=True)
     assert report["output"] is None
     (refusal,) = report["rejected"]
-    assert refusal["reason"] == PLACEMENT and "cubeA would overlap cubeB" in refusal["detail"]
+    assert refusal["reason"] == RefusalReason.PLACEMENT and "cubeA would overlap cubeB" in refusal["detail"]
     assert refusal["placement"] == {"cubeA": [round(v, 6) for v in onto["cubeA"]]}
 
 

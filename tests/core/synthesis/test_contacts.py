@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dockanywhere.core.dataset import copy_dataset, load_description, open_dataset
-from dockanywhere.core.docks.feasibility import COLLISION, Infeasible
+from dockanywhere.core.docks.feasibility import Infeasible
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.pipeline import Accepted, AugmentConfig, EpisodeAugmenter, Timer, robot_config_from_attrs
 from dockanywhere.core.robot import CollisionChecker, RobotModel
+from dockanywhere.core.vocabulary import RefusalReason
 
 REPO = Path(__file__).resolve().parents[3]
 MUG = REPO / "data" / "demogen" / "mug.zarr"  # the sample the project ships
@@ -80,11 +81,11 @@ def test_obstacle_in_the_skill_arm_path_is_a_collision(clean, tmp_path):
     spot = _free_spot(robot, acc, acc.actions.joints[skill], src, avoid=[acc.actions.joints[0]])
     blocked = _with_obstacle(src, spot, tmp_path / "blocked.zarr")
     err = _refusal(blocked, robot, acc.dock)
-    assert err.reason == COLLISION and "skill" in err.detail, err.detail
+    assert err.reason == RefusalReason.COLLISION and "skill" in err.detail, err.detail
 
 
 def test_obstacle_at_the_carried_start_arm_is_refused(clean, tmp_path):
     src, robot, acc = clean
     blocked = _with_obstacle(src, _free_spot(robot, acc, acc.actions.joints[:1], src), tmp_path / "start.zarr")
     err = _refusal(blocked, robot, acc.dock)
-    assert err.reason == COLLISION and "carried start configuration" in err.detail, err.detail
+    assert err.reason == RefusalReason.COLLISION and "carried start configuration" in err.detail, err.detail

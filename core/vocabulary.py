@@ -1,0 +1,40 @@
+"""The words of an augmentation, defined once: segment kinds, refusal reasons and motion planners.
+
+StrEnum members compare and serialise as their plain strings, so reports, requests, CLI choices and
+the service's schema all carry the same words. Only the standard library is imported here: the CLI's
+parser and the API read these names without the method's dependencies.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class SegmentKind(StrEnum):
+    """A stretch of an episode: free motion (replanned at a new dock) or a skill (kept on the object)."""
+
+    MOTION = "motion"
+    SKILL = "skill"
+
+
+class RefusalReason(StrEnum):
+    """Why a dock (or placement, or a whole source episode) gave no output episode."""
+
+    VISIBILITY = "visibility"
+    REACHABILITY = "reachability"
+    COLLISION = "collision"
+    PLANNING = "planning"
+    #: the proposals of a source episode ran out before its count was met
+    BUDGET = "budget"
+    SIMULATION = "simulation"
+    PLACEMENT = "placement"
+
+
+class Planner(StrEnum):
+    """Planners of ``ompl.geometric`` that the replanning accepts (when the installed OMPL has them)."""
+
+    RRT_CONNECT = "RRTConnect"
+    RRT_STAR = "RRTstar"
+    AORRTC = "AORRTC"
+    RRT = "RRT"
+    INFORMED_RRT_STAR = "InformedRRTstar"
