@@ -11,6 +11,7 @@ import json
 import os
 import sys
 
+from .docks import defaults
 from .vocabulary import Planner
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
@@ -61,11 +62,13 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         metavar="X,Y,YAW",
         help="explicit dock (m, m, rad); repeatable; write --dock=-0.1,0,0 for negative x",
     )
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--distance-ratio", type=_pair, default=(0.85, 1.15), metavar="LO,HI")
-    g.add_argument("--bearing-deg", type=_pair, default=(-20.0, 20.0), metavar="LO,HI")
-    g.add_argument("--yaw-deg", type=_pair, default=(-15.0, 15.0), metavar="LO,HI")
-    g.add_argument("--budget", type=int, help="proposals per source episode (default 25 x N)")
+    g.add_argument("--seed", type=int, default=defaults.SEED)
+    g.add_argument("--distance-ratio", type=_pair, default=defaults.DISTANCE_RATIO, metavar="LO,HI")
+    g.add_argument("--bearing-deg", type=_pair, default=defaults.BEARING_DEG, metavar="LO,HI")
+    g.add_argument("--yaw-deg", type=_pair, default=defaults.YAW_DEG, metavar="LO,HI")
+    g.add_argument(
+        "--budget", type=int, help=f"proposals per source episode (default {defaults.PROPOSALS_PER_DOCK} x N)"
+    )
     g = p.add_argument_group("object placements (each dock x each placement is one output)")
     g.add_argument(
         "--placement",
@@ -74,8 +77,20 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         help="move objects by (dx m, dy m, dyaw rad) about their centres; repeatable, one output each",
     )
     g.add_argument("--placements", type=int, metavar="M", help="sample M placements per dock (default 0: objects stay)")
-    g.add_argument("--placement-xy-m", type=float, default=0.05, metavar="R", help="sampled shift within a disc (m)")
-    g.add_argument("--placement-yaw-deg", type=float, default=30.0, metavar="Y", help="sampled turn within +-Y deg")
+    g.add_argument(
+        "--placement-xy-m",
+        type=float,
+        default=defaults.PLACEMENT_XY_M,
+        metavar="R",
+        help="sampled shift within a disc (m)",
+    )
+    g.add_argument(
+        "--placement-yaw-deg",
+        type=float,
+        default=defaults.PLACEMENT_YAW_DEG,
+        metavar="Y",
+        help="sampled turn within +-Y deg",
+    )
     g = p.add_argument_group("method")
     g.add_argument("--threshold", type=float, default=0.1, help="skill distance threshold (m)")
     g.add_argument("--anchor", choices=["contact", "object"], default="contact")

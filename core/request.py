@@ -25,6 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from .docks import defaults
 from .docks.placements import PlacementSpec, parse_placement
 from .docks.proposals import SampleSpec, parse_dock
 from .parsing.parse import ParseConfig
@@ -50,11 +51,15 @@ OPTION_DEFAULTS: dict[str, Any] = {
 EXPORT_OPTIONS = (None, "lerobot")
 #: values of ``options.validate``: None (keep every generated episode) or "sim"
 VALIDATE_MODES = (None, "sim")
-PLACEMENT_DEFAULTS: dict[str, Any] = {"xy_m": 0.05, "yaw_deg": 30.0, "budget": None}
+PLACEMENT_DEFAULTS: dict[str, Any] = {
+    "xy_m": defaults.PLACEMENT_XY_M,
+    "yaw_deg": defaults.PLACEMENT_YAW_DEG,
+    "budget": None,
+}
 SAMPLE_DEFAULTS: dict[str, Any] = {
-    "distance_ratio": (0.85, 1.15),
-    "bearing_deg": (-20.0, 20.0),
-    "yaw_deg": (-15.0, 15.0),
+    "distance_ratio": defaults.DISTANCE_RATIO,
+    "bearing_deg": defaults.BEARING_DEG,
+    "yaw_deg": defaults.YAW_DEG,
     "budget": None,
 }
 
@@ -128,7 +133,7 @@ def placements_from_request(p: Any, seed: int) -> PlacementSpec:
 
 def augment_config_from_request(req: Mapping[str, Any]) -> AugmentConfig:
     """Validate a request dict and build the config; ValueError names the bad field."""
-    seed = req.get("seed", 0)
+    seed = req.get("seed", defaults.SEED)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed: need a non-negative integer, got {seed!r}")
     if (req.get("docks") is None) == (req.get("sample") is None):

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from .. import frames
+from . import defaults
 from ..vocabulary import RefusalReason
 from .feasibility import Infeasible
 
@@ -36,15 +37,15 @@ class PlacementSpec:
     explicit: placements applied at every dock (one output each), or None. count: sampled placements
     per dock (0 with no explicit list: objects stay, one output per dock). xy_m: radius of the disc
     the sampled displacement lies in (m); yaw_deg: sampled turn within +-yaw_deg. budget: draws per
-    dock before giving up (default 10 x count). clearance_m: the gap a moved object keeps to other
+    dock before giving up (default ``DRAWS_PER_PLACEMENT`` x count; defaults: :mod:`.defaults`). clearance_m: the gap a moved object keeps to other
     objects and to what stands on the table.
     """
 
     count: int = 0
-    xy_m: float = 0.05
-    yaw_deg: float = 30.0
+    xy_m: float = defaults.PLACEMENT_XY_M
+    yaw_deg: float = defaults.PLACEMENT_YAW_DEG
     explicit: tuple[dict[str, tuple[float, float, float]], ...] | None = None
-    seed: int = 0
+    seed: int = defaults.SEED
     budget: int | None = None
     clearance_m: float = 0.005
 
@@ -84,7 +85,7 @@ class PlacementSpec:
             return len(self.explicit)
         if self.count == 0:
             return 1
-        return self.budget if self.budget is not None else 10 * self.count
+        return self.budget if self.budget is not None else defaults.DRAWS_PER_PLACEMENT * self.count
 
 
 def parse_placement(text: str) -> dict[str, tuple[float, float, float]]:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import frames
+from . import defaults
 
 
 @dataclass(frozen=True)
@@ -24,16 +25,17 @@ class SampleSpec:
     distance_ratio: range of (new base-object distance) / (source distance).
     bearing_deg: range of rotation of the base about the object (degrees).
     yaw_deg: range of heading offset on top of the bearing rotation (degrees).
-    budget: proposals tried per source episode before giving up (default 25 x count).
+    budget: proposals tried per source episode before giving up (default
+    ``PROPOSALS_PER_DOCK`` x count). Defaults: :mod:`.defaults`.
     min_shift_m / min_turn_deg: a proposal this close to the source dock is
     redrawn (it would not be a new docking point).
     """
 
     count: int
-    distance_ratio: tuple[float, float] = (0.85, 1.15)
-    bearing_deg: tuple[float, float] = (-20.0, 20.0)
-    yaw_deg: tuple[float, float] = (-15.0, 15.0)
-    seed: int = 0
+    distance_ratio: tuple[float, float] = defaults.DISTANCE_RATIO
+    bearing_deg: tuple[float, float] = defaults.BEARING_DEG
+    yaw_deg: tuple[float, float] = defaults.YAW_DEG
+    seed: int = defaults.SEED
     budget: int | None = None
     min_shift_m: float = 0.02
     min_turn_deg: float = 2.0
@@ -54,7 +56,7 @@ class SampleSpec:
 
     @property
     def tries(self) -> int:
-        return self.budget if self.budget is not None else 25 * self.count
+        return self.budget if self.budget is not None else defaults.PROPOSALS_PER_DOCK * self.count
 
 
 def parse_dock(text: str) -> np.ndarray:

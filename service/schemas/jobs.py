@@ -6,6 +6,7 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
+from dockanywhere.core.docks import defaults
 from dockanywhere.core.vocabulary import Planner
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
@@ -37,9 +38,9 @@ class SampleSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     count: Annotated[Int, Field(ge=1, le=1000)]
-    distance_ratio: tuple[Number, Number] = (0.85, 1.15)
-    bearing_deg: tuple[Number, Number] = (-20.0, 20.0)
-    yaw_deg: tuple[Number, Number] = (-15.0, 15.0)
+    distance_ratio: tuple[Number, Number] = defaults.DISTANCE_RATIO
+    bearing_deg: tuple[Number, Number] = defaults.BEARING_DEG
+    yaw_deg: tuple[Number, Number] = defaults.YAW_DEG
     budget: Annotated[Int, Field(ge=1, le=100_000)] | None = None
 
     @model_validator(mode="after")
@@ -61,8 +62,8 @@ class PlacementSample(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     count: Annotated[Int, Field(ge=1, le=100)]
-    xy_m: Annotated[float, Field(strict=True, ge=0, le=1, allow_inf_nan=False)] = 0.05
-    yaw_deg: Annotated[float, Field(strict=True, ge=0, le=180, allow_inf_nan=False)] = 30.0
+    xy_m: Annotated[float, Field(strict=True, ge=0, le=1, allow_inf_nan=False)] = defaults.PLACEMENT_XY_M
+    yaw_deg: Annotated[float, Field(strict=True, ge=0, le=180, allow_inf_nan=False)] = defaults.PLACEMENT_YAW_DEG
     budget: Annotated[Int, Field(ge=1, le=10_000)] | None = None
 
 
@@ -124,7 +125,7 @@ class AugmentJobCreate(BaseModel):
     # Not nullable: leave a field out instead (the schema's oneOf says which one must be there).
     docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=1000)] = None  # type: ignore[assignment]
     sample: SampleSpec = None  # type: ignore[assignment]
-    seed: Annotated[Int, Field(ge=0, le=2**31 - 1)] = 0
+    seed: Annotated[Int, Field(ge=0, le=2**31 - 1)] = defaults.SEED
     episodes: (
         Annotated[
             list[Annotated[Int, Field(ge=0)]],

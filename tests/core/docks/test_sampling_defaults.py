@@ -1,0 +1,49 @@
+"""One set of sampling defaults: the CLI's flags, the request parser, the core's specs and the
+service's request schema give the same augmentation when a field is left out."""
+
+from __future__ import annotations
+
+import pytest
+from dockanywhere.core.cli import augment_request, build_parser
+from dockanywhere.core.docks.placements import PlacementSpec
+from dockanywhere.core.docks.proposals import SampleSpec
+from dockanywhere.core.request import augment_config_from_request
+from dockanywhere.core.vocabulary import Planner
+from dockanywhere.service.schemas.jobs import AugmentJobCreate
+
+SAMPLED = ("distance_ratio", "bearing_deg", "yaw_deg", "seed", "budget")
+PLACED = ("xy_m", "yaw_deg", "seed", "budget")
+
+
+def _cli_args(*flags: str):
+    return build_parser().parse_args(["augment", "src.zarr", "--out", "o.zarr", *flags])
+
+
+def test_sampling_defaults_agree_everywhere():
+    core = SampleSpec(count=3)
+    cli = augment_config_from_request(augment_request(_cli_args("--docks", "3"))).sample
+    bare = augment_config_from_request({"sample": {"count": 3}}).sample
+    api_body = AugmentJobCreate.model_validate({"dataset_id": "D", "sample": {"count": 3}}).core_request()
+    api = augment_config_from_request(api_body).sample
+    for name in SAMPLED:
+        assert getattr(cli, name) == getattr(bare, name) == getattr(api, name) == getattr(core, name), name
+    assert cli.tries == core.tries == 3 * 25
+
+
+def test_placement_defaults_agree_everywhere():
+    core = PlacementSpec(count=2)
+    cli = augment_config_from_request(augment_request(_cli_args("--docks", "1", "--placements", "2"))).placements
+    bare = augment_config_from_request({"sample": {"count": 1}, "placements": {"count": 2}}).placements
+    body = {"dataset_id": "D", "sample": {"count": 1}, "placements": {"count": 2}}
+    api = augment_config_from_request(AugmentJobCreate.model_validate(body).core_request()).placements
+    for name in PLACED:
+        assert getattr(cli, name) == getattr(bare, name) == getattr(api, name) == getattr(core, name), name
+
+
+def test_planner_default_agrees_everywhere():
+    cli = augment_config_from_request(augment_request(_cli_args("--docks", "1"))).actions.planner.planner
+    api_body = AugmentJobCreate.model_validate({"dataset_id": "D", "sample": {"count": 1}}).core_request()
+    api = augment_config_from_request(api_body).actions.planner.planner
+    assert cli == api == Planner.RRT_CONNECT
+    with pytest.raises(SystemExit):  # the CLI offers the planners the core accepts, no other
+        _cli_args("--docks", "1", "--planner", "magic")
