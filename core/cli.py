@@ -10,9 +10,10 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Callable
 
 from .docks import defaults
-from .vocabulary import Planner
+from .vocabulary import Planner, RefusalReason
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
@@ -120,10 +121,19 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def build_parser(extensions=()) -> argparse.ArgumentParser:
+Handler = Callable[[argparse.Namespace], int]
+
+
+class Parser(argparse.ArgumentParser):
+    """The CLI's parser and the handler of each command."""
+
+    handlers: dict[str, Handler]
+
+
+def build_parser(extensions=()) -> Parser:
     """The parser; each extension ``register(subparsers) -> {command: handler}`` adds its commands
     (the service adds ``serve`` and ``submit``), recorded in ``parser.handlers``."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="dockanywhere",
         description=(
             "Turn demonstrations recorded at one docking point into physically consistent demonstrations "
@@ -249,7 +259,9 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_augment(args) -> int:
-    from .pipeline import augment, write_json_atomic
+    from .atomic import write_json_atomic
+    from .pipeline import augment
+    from .report import parse_report
     from .request import augment_config_from_request, validation_from_request
 
     req = augment_request(args)
@@ -267,16 +279,14 @@ def cmd_augment(args) -> int:
     else:
         report = _augment_validated(source, cfg, validation.task, args)
     if args.report:
-        write_json_atomic(args.report, report)
-    for warning in report.get("warnings", []):
+        write_json_atomic(args.report, report, indent=1)
+    rep = parse_report(report)
+    for warning in rep.warnings or []:
         print(f"dockanywhere: warning: {warning}", file=sys.stderr)
-    n_sim = sum(1 for r in report["rejected"] if r["reason"] == "simulation")
-    n_rej = sum(1 for r in report["rejected"] if r["reason"] not in ("budget", "simulation"))
+    n_sim = rep.refusals(RefusalReason.SIMULATION)
+    n_rej = len(rep.rejected) - rep.refusals(RefusalReason.BUDGET, RefusalReason.SIMULATION)
     sim = f", {n_sim} failed in simulation" if validation is not None else ""
-    print(
-        f"wrote {args.out}: {len(report['episodes'])} episodes, {n_rej} docks refused{sim}, "
-        f"{report['timing']['total']:.2f} s"
-    )
+    print(f"wrote {args.out}: {len(rep.episodes)} episodes, {n_rej} docks refused{sim}, {rep.timing['total']:.2f} s")
     return 0
 
 
@@ -303,14 +313,10 @@ def _augment_validated(source, cfg, task: str, args) -> dict:
 
 
 def cmd_plot(args) -> int:
+    from .report import parse_report
     from .viz.dock_map import plot_dock_map
 
-    try:
-        with open(args.report) as f:
-            report = json.load(f)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{args.report}: not a JSON report ({e.msg} at line {e.lineno})") from None
-    print(plot_dock_map(report, args.out))
+    print(plot_dock_map(parse_report(args.report), args.out))
     return 0
 
 

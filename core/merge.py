@@ -14,60 +14,69 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from .dataset import DatasetWriter, open_dataset
 from .docks.feasibility import simulation_summary
 from .pipeline import AugmentError, nothing_accepted
+from .report import AugmentReport, ReportLike, SimulationCounts, parse_report
 from .vocabulary import RefusalReason
 
 
-def merge_reports(reports: Sequence[dict], output: str | None) -> dict:
-    """One report from the parts' reports, in part order; output frames are renumbered."""
-    merged: dict = {"source": reports[0]["source"], "episodes": [], "rejected": [], "source_episodes": []}
+def merge_reports(reports: Sequence[ReportLike], output: str | None) -> dict[str, Any]:
+    """One report (its JSON form) from the parts' reports, in part order; output frames are renumbered."""
+    parts = [parse_report(r) for r in reports]
+    first = parts[0]
+    merged = AugmentReport(
+        source=first.source,
+        episodes=[],
+        rejected=[],
+        source_episodes=[],
+        timing={},
+        feasibility=dict(first.feasibility),
+        output=output,
+    )
     cursor = 0
-    timing: dict[str, float] = {}
-    for rep in reports:
-        for ep in rep["episodes"]:
-            n = ep["frames"][1] - ep["frames"][0]
-            merged["episodes"].append(ep | {"frames": [cursor, cursor + n]})
+    for rep in parts:
+        for ep in rep.episodes:
+            n = ep.num_frames
+            merged.episodes.append(ep.model_copy(update={"frames": (cursor, cursor + n)}))
             cursor += n
-        merged["rejected"] += rep["rejected"]
-        merged["source_episodes"] += rep["source_episodes"]
-        for k, v in rep.get("timing", {}).items():
-            timing[k] = round(timing.get(k, 0.0) + v, 4)
-    merged["timing"] = timing
-    merged["feasibility"] = dict(reports[0].get("feasibility", {}))
-    if reports[0].get("warnings"):  # about the source, the same in every part
-        merged["warnings"] = list(reports[0]["warnings"])
-    sims = [rep[RefusalReason.SIMULATION] for rep in reports if rep.get(RefusalReason.SIMULATION)]
+        merged.rejected += rep.rejected
+        merged.source_episodes += rep.source_episodes
+        for k, v in rep.timing.items():
+            merged.timing[k] = round(merged.timing.get(k, 0.0) + v, 4)
+    if first.warnings:  # about the source, the same in every part
+        merged.warnings = list(first.warnings)
+    sims = [rep.simulation for rep in parts if rep.simulation]
     if sims:  # each part validated its own episodes (core.sim.validate): the counts add up
-        sim = {
-            "task": sims[0]["task"],
-            "replayed": sum(s["replayed"] for s in sims),
-            "succeeded": sum(s["succeeded"] for s in sims),
-        }
-        merged[RefusalReason.SIMULATION] = sim
-        merged["feasibility"][RefusalReason.SIMULATION] = simulation_summary(
-            sim["task"], sim["succeeded"], sim["replayed"]
+        sim = SimulationCounts(
+            task=sims[0].task,
+            replayed=sum(s.replayed for s in sims),
+            succeeded=sum(s.succeeded for s in sims),
         )
-    merged["output"] = output
-    return merged
+        merged.simulation = sim
+        merged.feasibility[RefusalReason.SIMULATION] = simulation_summary(sim.task, sim.succeeded, sim.replayed)
+    return merged.to_json()
 
 
 def merge_parts(
-    parts: Sequence[tuple[str | os.PathLike | None, dict]], out_path: str | os.PathLike, *, overwrite: bool = False
-) -> dict:
-    """Concatenate part datasets into ``out_path`` and return the merged report.
+    parts: Sequence[tuple[str | os.PathLike | None, ReportLike]],
+    out_path: str | os.PathLike,
+    *,
+    overwrite: bool = False,
+) -> dict[str, Any]:
+    """Concatenate part datasets into ``out_path`` and return the merged report (its JSON form).
 
     parts: ``(dataset path or None when the part accepted nothing, its report)`` in
     source-episode order. Raises AugmentError when no part accepted a dock.
     """
     if not parts:
         raise AugmentError("nothing to merge: no parts")
-    reports = [rep for _, rep in parts]
-    paths = [Path(p) for p, rep in parts if p is not None and rep["episodes"]]
+    reports = [parse_report(rep) for _, rep in parts]
+    paths = [Path(p) for (p, _), rep in zip(parts, reports, strict=True) if p is not None and rep.episodes]
     if not paths:
-        raise AugmentError(nothing_accepted([r for rep in reports for r in rep["rejected"]]))
+        raise AugmentError(nothing_accepted([r for rep in reports for r in rep.rejected]))
     first = open_dataset(paths[0])
     with DatasetWriter(out_path, first.attrs, overwrite=overwrite) as w:
         for path in paths:

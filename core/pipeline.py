@@ -10,13 +10,14 @@ from __future__ import annotations
 import os
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 import numpy as np
 
-from . import atomic, frames
+from . import frames
 from .dataset import BackgroundWriter, DatasetError, DatasetWriter, SourceDataset
 from .docks.feasibility import Infeasible, VisibilityConfig, check_visibility
 from .docks.placements import (
@@ -30,11 +31,14 @@ from .docks.placements import (
 from .docks.proposals import SampleSpec, sample_docks
 from .parallel import open_pool, run_in_child
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
+from .report import AugmentReport, EpisodeReport, Refusal, SourceEpisodeReport
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
 from .synthesis.observations import SyntheticEpisode, synthesize
 from .vocabulary import RefusalReason, SegmentKind
 
+#: the visibility check of a source without a camera attribute
+NO_CAMERA = "skipped: the source has no camera attribute"
 # "write" runs on the writer thread, overlapping the next episode's work; the
 # main thread only waits ("write_wait") when the writer falls behind.
 STAGES = ("read", "parse", "replan", "synthesize", "visibility", "write_wait", "write")
@@ -79,7 +83,7 @@ class AugmentConfig:
 def robot_config_from_attrs(attrs) -> RobotConfig:
     """The planning robot described by a dataset attribute's ``robot`` entry."""
     spec = attrs.robot
-    kw = {"mount": tuple(spec.mount), "ee_rotation": tuple(spec.ee_rotation)}
+    kw: dict[str, Any] = {"mount": tuple(spec.mount), "ee_rotation": tuple(spec.ee_rotation)}
     if spec.urdf:
         kw["urdf"] = spec.urdf
         kw["name"] = spec.name or "custom"
@@ -289,7 +293,7 @@ class EpisodeAugmenter:
     def _visibility(self, syn: SyntheticEpisode, gen: GeneratedActions) -> dict | str:
         camera = self.attrs.camera
         if camera is None:
-            return "skipped: the source has no camera attribute"
+            return NO_CAMERA
         objs, masks = self.parsed.objects, self.parsed.masks
         targets, src_occ, new_occ = [], [], []
         for seg in gen.segments:
@@ -317,9 +321,10 @@ class EpisodeAugmenter:
     def proposals(self) -> Iterable[np.ndarray]:
         if self.cfg.docks is not None:
             return (np.asarray(d, dtype=np.float64) for d in self.cfg.docks)
+        assert self.cfg.sample is not None  # AugmentConfig holds one of the two
         return sample_docks(self.cfg.sample, self.source_dock, self.target_xy, self.index)
 
-    def run(self, on_result: Callable[[Accepted | dict], None]) -> None:
+    def run(self, on_result: Callable[[Accepted | Refusal], None]) -> None:
         """Try proposals (docks x placements) until the count is met (sampling) or the list ends
         (explicit)."""
         spec = self.cfg.placements
@@ -327,13 +332,13 @@ class EpisodeAugmenter:
         if self.parsed.segments[0].kind == SegmentKind.SKILL:
             # the start pose must be carried with the base, yet a skill keeps its world poses
             on_result(
-                {
-                    "source_episode": self.index,
-                    "dock": None,
-                    "reason": RefusalReason.PLANNING,
-                    "detail": "the episode starts inside a skill segment: there is no leading motion to "
+                Refusal(
+                    source_episode=self.index,
+                    dock=None,
+                    reason=RefusalReason.PLANNING,
+                    detail="the episode starts inside a skill segment: there is no leading motion to "
                     "carry the start pose with the base (try a smaller --threshold)",
-                }
+                )
             )
             return
         got = tried = 0
@@ -344,15 +349,17 @@ class EpisodeAugmenter:
                 return
         if want is not None:
             on_result(
-                {
-                    "source_episode": self.index,
-                    "dock": None,
-                    "reason": RefusalReason.BUDGET,
-                    "detail": f"accepted {got} of {want} outputs after {tried} dock proposals (budget {tried})",
-                }
+                Refusal(
+                    source_episode=self.index,
+                    dock=None,
+                    reason=RefusalReason.BUDGET,
+                    detail=f"accepted {got} of {want} outputs after {tried} dock proposals (budget {tried})",
+                )
             )
 
-    def _run_dock(self, d: int, dock: np.ndarray, on_result: Callable, room: int | None) -> int:
+    def _run_dock(
+        self, d: int, dock: np.ndarray, on_result: Callable[[Accepted | Refusal], None], room: int | None
+    ) -> int:
         """Try this dock's placements; returns how many outputs it accepted. A dock that refuses three
         placements in a row for reasons of its own (not the placement's) is given up."""
         spec = self.cfg.placements
@@ -363,9 +370,9 @@ class EpisodeAugmenter:
                 got += 1
             except Infeasible as e:
                 self.timer.lap()
-                res = {"source_episode": self.index, "dock": _r(dock), "reason": e.reason, "detail": e.detail}
+                res = Refusal(source_episode=self.index, dock=_r(dock), reason=e.reason, detail=e.detail)
                 if spec.active:
-                    res["placement"] = placement_report(placement)
+                    res.placement = placement_report(placement)
                 on_result(res)
                 dock_refusals = 0 if e.reason == RefusalReason.PLACEMENT or got else dock_refusals + 1
                 if dock_refusals >= 3:
@@ -375,24 +382,40 @@ class EpisodeAugmenter:
         return got
 
 
+Result = Accepted | Refusal
+
+
 def run_source_episode(
-    source, index: int, cfg: AugmentConfig, robot: RobotModel, timer: Timer, *, on_result: Callable | None = None
-) -> tuple[dict, list]:
+    source: SourceDataset,
+    index: int,
+    cfg: AugmentConfig,
+    robot: RobotModel,
+    timer: Timer,
+    *,
+    on_result: Callable[[Result], None] | None = None,
+) -> tuple[SourceEpisodeReport, list[Result]]:
     """Augment one source episode: its summary (``wall_ms`` included) and, unless ``on_result``
-    takes them as they are made, its results in order (``Accepted`` episodes and refusal dicts)."""
+    takes them as they are made, its results in order (``Accepted`` episodes and refusals)."""
     t0 = time.perf_counter()
     aug = EpisodeAugmenter(source, index, cfg, robot, timer)
-    summary = aug.parsed.summary() | {
-        "dock": _r(aug.source_dock),
-        "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()},
-    }
-    results: list = []
+    results: list[Result] = []
     aug.run(on_result or results.append)
-    summary["wall_ms"] = round((time.perf_counter() - t0) * 1000, 3)
+    summary = SourceEpisodeReport.model_validate(
+        aug.parsed.summary()
+        | {
+            "dock": _r(aug.source_dock),
+            "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()},
+            "wall_ms": round((time.perf_counter() - t0) * 1000, 3),
+        }
+    )
     return summary, results
 
 
-def _augment_in_child(source, cfg: AugmentConfig, robot: RobotModel, index: int) -> tuple[dict, list, dict[str, float]]:
+#: what a pool process returns for one source episode: its summary, results and stage seconds
+ChildResult = tuple[SourceEpisodeReport, list[Result], dict[str, float]]
+
+
+def _augment_in_child(source: SourceDataset, cfg: AugmentConfig, robot: RobotModel, index: int) -> ChildResult:
     """``(summary, results, stage seconds)`` of one source episode, in a pool process."""
     timer = Timer()
     summary, results = run_source_episode(source, index, cfg, robot, timer)
@@ -419,30 +442,28 @@ def _swept(points: np.ndarray, centres: np.ndarray, radius: np.ndarray) -> np.nd
     return inside
 
 
-def _r(dock) -> list[float]:
-    return [round(float(v), 6) for v in dock]
+def _r(dock) -> tuple[float, float, float]:
+    x, y, yaw = (round(float(v), 6) for v in dock)
+    return x, y, yaw
 
 
-def _episode_report(acc: Accepted, start: int, wait_s: float) -> dict:
+def _episode_report(acc: Accepted, start: int, wait_s: float) -> EpisodeReport:
     n = len(acc.episode.state)
     own = acc.stages_s | {"write_wait": wait_s}
-    return {
-        "source_episode": acc.source_episode,
-        "dock": _r(acc.dock),
-        "frames": [start, start + n],
-        "segments": acc.actions.segments,
-        "checks": acc.checks,
-        "robot_points": acc.episode.robot_points,
-        **({} if acc.placement is None else {"placement": placement_report(acc.placement)}),
-        "ee_path": np.round(acc.actions.poses[:, :2, 3], 4).tolist(),
-        "stages_ms": {k: round(v * 1000, 3) for k, v in own.items()},
-        "wall_ms": round(sum(own.values()) * 1000, 3),
-    }
-
-
-def write_json_atomic(path: str | os.PathLike, obj: dict) -> None:
-    """Write a report as JSON, whole or not at all (:mod:`.atomic`)."""
-    atomic.write_json_atomic(path, obj, indent=1)
+    return EpisodeReport.model_validate(
+        {
+            "source_episode": acc.source_episode,
+            "dock": _r(acc.dock),
+            "frames": [start, start + n],
+            "segments": acc.actions.segments,
+            "checks": acc.checks,
+            "robot_points": acc.episode.robot_points,
+            **({} if acc.placement is None else {"placement": placement_report(acc.placement)}),
+            "ee_path": np.round(acc.actions.poses[:, :2, 3], 4).tolist(),
+            "stages_ms": {k: round(v * 1000, 3) for k, v in own.items()},
+            "wall_ms": round(sum(own.values()) * 1000, 3),
+        }
+    )
 
 
 def augment(
@@ -456,7 +477,8 @@ def augment(
     allow_empty: bool = False,
     workers: int = 1,
 ) -> dict:
-    """Augment ``source`` into a new dataset at ``out_path``; returns the report dict.
+    """Augment ``source`` into a new dataset at ``out_path``; returns the report's JSON form
+    (:meth:`.report.AugmentReport.to_json`).
 
     workers > 1 augments that many source episodes at once in forked processes
     (``core.parallel``): the same dataset, sooner on a machine with spare cores;
@@ -478,20 +500,21 @@ def augment(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise AugmentError(f"workers: need a positive integer, got {workers!r}")
     check_placement_names(cfg.placements, source.attrs)
-    per_ep = (cfg.sample.count if cfg.sample is not None else len(cfg.docks)) * cfg.placements.per_dock
-    report = {"source": str(source.path), "episodes": [], "rejected": [], "source_episodes": []}
-    if source.attrs.extension_warning():
-        report["warnings"] = [source.attrs.extension_warning()]
+    per_ep = (cfg.sample.count if cfg.sample is not None else len(cfg.docks or ())) * cfg.placements.per_dock
+    episodes: list[EpisodeReport] = []
+    rejected: list[Refusal] = []
+    summaries: list[SourceEpisodeReport] = []
     bar = tqdm(total=len(indices) * per_ep, unit="ep", desc="augment", disable=not progress)
     attrs = source.attrs
-    writer = None
+    writer: BackgroundWriter | None = None
     cursor = 0
 
     finished = 0  # a disabled tqdm counts nothing, so progress keeps its own count
 
-    def on_result(res) -> None:
+    def on_result(res: Result) -> None:
         nonlocal cursor, finished
         if isinstance(res, Accepted):
+            assert writer is not None  # results arrive once the writer is open
             with timer("write_wait"):
                 e = res.episode
                 writer.add_episode(
@@ -505,14 +528,14 @@ def augment(
                     env_seed=res.env_seed,
                     object_transform=res.object_transform,
                 )
-            report["episodes"].append(_episode_report(res, cursor, timer.last))
+            episodes.append(_episode_report(res, cursor, timer.last))
             cursor += len(e.state)
             bar.update(1)
             finished += 1
         else:
-            report["rejected"].append(res)
-            if res["dock"] is None:  # a whole source episode given up (budget spent, or not augmentable)
-                skipped = per_ep - sum(1 for x in report["episodes"] if x["source_episode"] == res["source_episode"])
+            rejected.append(res)
+            if res.dock is None:  # a whole source episode given up (budget spent, or not augmentable)
+                skipped = per_ep - sum(1 for x in episodes if x.source_episode == res.source_episode)
                 bar.update(skipped)
                 finished += skipped
         done = min(finished / max(len(indices) * per_ep, 1), 1.0)
@@ -523,7 +546,7 @@ def augment(
     # the pool is forked before the writer thread exists (a fork copies no running thread)
     pool = open_pool(partial(_augment_in_child, source, cfg, robot), min(workers, len(indices))) if pooled else None
     try:
-        batches = pool.imap(run_in_child, indices) if pooled else None
+        batches: Iterator[ChildResult] = pool.imap(run_in_child, indices) if pool is not None else iter(())
         writer = BackgroundWriter(DatasetWriter(out_path, attrs, overwrite=overwrite))
         with writer:
             t_prev = time.perf_counter()
@@ -537,35 +560,43 @@ def augment(
                 else:  # streamed: each dock's episode is written (and progress reported) as it is made
                     summary, _ = run_source_episode(source, i, cfg, robot, timer, on_result=on_result)
                 # the main thread's wall time per source episode (with a pool: the interval between them)
-                summary["interval_ms"] = round((time.perf_counter() - t_prev) * 1000, 3)
-                report["source_episodes"].append(summary)
+                summary.interval_ms = round((time.perf_counter() - t_prev) * 1000, 3)
+                summaries.append(summary)
                 t_prev = time.perf_counter()
-            if not report["episodes"]:
+            if not episodes:
                 if not allow_empty:
-                    raise AugmentError(nothing_accepted(report["rejected"]))
+                    raise AugmentError(nothing_accepted(rejected))
                 writer.abort()
             t_close = time.perf_counter()
-        report["timing"] = {"close": round(time.perf_counter() - t_close, 4)}
+        timing = {"close": round(time.perf_counter() - t_close, 4)}
     except DatasetError as e:
         raise AugmentError(str(e)) from None
     finally:
         bar.close()
         if pool is not None:
             pool.terminate()
-    for ep, w in zip(report["episodes"], writer.write_seconds, strict=True):
-        ep["stages_ms"]["write"] = round(w * 1000, 3)
+    for ep, w in zip(episodes, writer.write_seconds, strict=True):
+        ep.stages_ms["write"] = round(w * 1000, 3)
         timer.total["write"] += w
-    report["timing"] |= {k: round(v, 4) for k, v in timer.total.items()} | {
-        "total": round(time.perf_counter() - t_job, 4)
-    }
-    report["workers"] = min(workers, len(indices))
-    report["feasibility"] = {
-        "visibility": "checked" if attrs.camera is not None else "skipped: the source has no camera attribute",
-        "reachability": "IK for every skill frame",
-        "collision": "replanned with OMPL",
-    }
-    report["output"] = str(out_path) if report["episodes"] else None
-    return report
+    timing |= {k: round(v, 4) for k, v in timer.total.items()} | {"total": round(time.perf_counter() - t_job, 4)}
+    warning = attrs.extension_warning()
+    report = AugmentReport(
+        source=str(source.path),
+        episodes=episodes,
+        rejected=rejected,
+        source_episodes=summaries,
+        timing=timing,
+        workers=min(workers, len(indices)),
+        feasibility={
+            RefusalReason.VISIBILITY: "checked" if attrs.camera is not None else NO_CAMERA,
+            RefusalReason.REACHABILITY: "IK for every skill frame",
+            RefusalReason.COLLISION: "replanned with OMPL",
+        },
+        output=str(out_path) if episodes else None,
+    )
+    if warning:
+        report.warnings = [warning]
+    return report.to_json()
 
 
 def check_placement_names(spec: PlacementSpec, attrs) -> None:
@@ -584,11 +615,11 @@ def check_placement_names(spec: PlacementSpec, attrs) -> None:
             raise AugmentError(f"placement: unknown object {unknown[0]!r} (objects: {', '.join(names)})")
 
 
-def nothing_accepted(rejected: list[dict]) -> str:
+def nothing_accepted(rejected: Sequence[Refusal]) -> str:
     counts: dict[str, int] = defaultdict(int)
     for r in rejected:
-        counts[r["reason"]] += 1
-    first = next((r for r in rejected if r["reason"] != RefusalReason.BUDGET), rejected[0] if rejected else None)
+        counts[r.reason] += 1
+    first = next((r for r in rejected if r.reason != RefusalReason.BUDGET), rejected[0] if rejected else None)
     why = ", ".join(f"{n} {k}" for k, n in counts.items())
-    detail = f"; first: {first['reason']}: {first['detail']}" if first else ""
+    detail = f"; first: {first.reason}: {first.detail}" if first else ""
     return f"no dock was accepted ({why}){detail}"

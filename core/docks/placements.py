@@ -22,8 +22,8 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from .. import frames
-from . import defaults
 from ..vocabulary import RefusalReason
+from . import defaults
 from .feasibility import Infeasible
 
 #: an object moved by nothing: how a placement names "stays"
@@ -37,8 +37,8 @@ class PlacementSpec:
     explicit: placements applied at every dock (one output each), or None. count: sampled placements
     per dock (0 with no explicit list: objects stay, one output per dock). xy_m: radius of the disc
     the sampled displacement lies in (m); yaw_deg: sampled turn within +-yaw_deg. budget: draws per
-    dock before giving up (default ``DRAWS_PER_PLACEMENT`` x count; defaults: :mod:`.defaults`). clearance_m: the gap a moved object keeps to other
-    objects and to what stands on the table.
+    dock before giving up (default ``DRAWS_PER_PLACEMENT`` x count). clearance_m: the gap a moved
+    object keeps to other objects and to what stands on the table. Defaults: :mod:`.defaults`.
     """
 
     count: int = 0
@@ -145,7 +145,7 @@ def object_motions(placement: Placement, names: list[str], centres: np.ndarray) 
     M = np.broadcast_to(np.eye(4), (len(names), 4, 4)).copy()
     for k, n in enumerate(names):
         if n in placement:
-            M[k] = frames.planar_motion_about(centres[k], placement[n])
+            M[k] = frames.planar_motion_about(centres[k], np.asarray(placement[n], dtype=np.float64))
     return M
 
 
@@ -203,6 +203,8 @@ def check_placement(
                 )
 
 
-def placement_report(placement: Placement) -> dict[str, list[float]]:
+def placement_report(placement: Placement) -> dict[str, tuple[float, float, float]]:
     """The report's ``placement`` entry: ``{name: [dx m, dy m, dyaw rad]}``."""
-    return {n: [round(float(v), 6) for v in d] for n, d in placement.items()}
+    return {
+        n: (round(float(dx), 6), round(float(dy), 6), round(float(dyaw), 6)) for n, (dx, dy, dyaw) in placement.items()
+    }

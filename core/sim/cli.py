@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
+from ..report import parse_report
 from ..vocabulary import SegmentKind
 
 
@@ -174,13 +174,14 @@ def _eval(args) -> dict:
 def _picture(args) -> dict:
     from .picture import plot_three
 
-    report = json.loads(Path(args.report).read_text())
-    if not 0 <= args.episode < len(report["episodes"]):
-        raise ValueError(f"--episode: the report has {len(report['episodes'])} episodes")
-    ep = report["episodes"][args.episode] | {"index": args.episode}
-    skill = next(s for s in ep["segments"] if s["kind"] == SegmentKind.SKILL)
-    frame = args.frame if args.frame is not None else sum(skill["output"]) // 2
-    return {"picture": str(plot_three(args.source, args.augmented, ep, frame, args.task, args.out)), "frame": frame}
+    report = parse_report(args.report)
+    if not 0 <= args.episode < len(report.episodes):
+        raise ValueError(f"--episode: the report has {len(report.episodes)} episodes")
+    ep = report.episodes[args.episode]
+    skill = next(s for s in ep.segments if s.kind == SegmentKind.SKILL)
+    frame = args.frame if args.frame is not None else sum(skill.output) // 2
+    picture = plot_three(args.source, args.augmented, args.episode, ep, frame, args.task, args.out)
+    return {"picture": str(picture), "frame": frame}
 
 
 def run(args) -> int:

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from dockanywhere.core.dataset import DatasetError, DatasetWriter, Episode, SourceDataset, open_dataset
 from dockanywhere.core.docks.feasibility import simulation_summary
 from dockanywhere.core.pipeline import AugmentError
+from dockanywhere.core.report import AugmentReport, EpisodeReport, Refusal, SimulationCounts, parse_report
 from dockanywhere.core.vocabulary import RefusalReason
 
 from .control import sim_action
@@ -36,6 +38,8 @@ def first_success(env, ep: Episode, attrs) -> int | None:
 
     attrs: the dataset's DatasetAttrs (``ep.action`` rows ``(T, Da)`` are absolute world targets).
     """
+    if ep.env_seed is None:
+        raise ValueError(f"episode {ep.index} has no meta/env_seed: only episodes recorded in the simulator replay")
     reset(env, ep.env_seed, ep.base_pose, placement_of(attrs.objects, ep.object_transform))
     for t in range(ep.num_frames):
         _, _, _, _, info = env.step(sim_action(ep.action[t], attrs, base_pose(env)))
@@ -44,19 +48,19 @@ def first_success(env, ep: Episode, attrs) -> int | None:
     return None
 
 
-def _check(src: SourceDataset, report: dict) -> None:
+def _check(src: SourceDataset, report: AugmentReport) -> None:
     """ValueError unless every episode has a seed and the report's entries are the dataset's episodes."""
     if src.env_seeds is None:
         raise ValueError(
             f"episode 0 of {src.path} has no meta/env_seed: validate: sim replays only datasets "
             "recorded in the simulator (dockanywhere sim record)"
         )
-    entries = report["episodes"]
+    entries = report.episodes
     if len(entries) != src.num_episodes:
         raise ValueError(f"the report lists {len(entries)} episodes, {src.path} has {src.num_episodes}")
     for i, e in enumerate(entries):
-        if tuple(e["frames"]) != src.frames(i):
-            raise ValueError(f"report episode {i}: frames {e['frames']}, the dataset has {list(src.frames(i))}")
+        if tuple(e.frames) != tuple(src.frames(i)):
+            raise ValueError(f"report episode {i}: frames {list(e.frames)}, the dataset has {list(src.frames(i))}")
 
 
 def require_simulator() -> None:
@@ -76,34 +80,41 @@ def _own_env(task: str):
 
 
 def _updated(
-    report: dict, kept: list[tuple[dict, int]], failed: list[dict], task: str, seconds: float, output: str | None
-) -> dict:
+    report: AugmentReport,
+    kept: list[tuple[EpisodeReport, int]],
+    failed: list[Refusal],
+    task: str,
+    seconds: float,
+    output: str | None,
+) -> AugmentReport:
     """The report with ``kept`` (entry, first success frame) renumbered and ``failed`` rejected."""
     episodes, cursor = [], 0
     for entry, t in kept:
-        n = entry["frames"][1] - entry["frames"][0]
-        checks = dict(entry.get("checks") or {}) | {RefusalReason.SIMULATION: f"succeeded at frame {t}"}
-        episodes.append(entry | {"frames": [cursor, cursor + n], "checks": checks})
+        n = entry.num_frames
+        checks = entry.checks.model_copy(update={"simulation": f"succeeded at frame {t}"})
+        episodes.append(entry.model_copy(update={"frames": (cursor, cursor + n), "checks": checks}))
         cursor += n
     n_all = len(kept) + len(failed)
-    timing = dict(report.get("timing") or {})
+    timing = dict(report.timing)
     timing[RefusalReason.SIMULATION] = round(seconds, 4)
     if "total" in timing:
         timing["total"] = round(timing["total"] + seconds, 4)
-    return report | {
-        "episodes": episodes,
-        "rejected": list(report.get("rejected", [])) + failed,
-        "timing": timing,
-        "feasibility": dict(report.get("feasibility") or {})
-        | {RefusalReason.SIMULATION: simulation_summary(task, len(kept), n_all)},
-        RefusalReason.SIMULATION: {"task": task, "replayed": n_all, "succeeded": len(kept)},
-        "output": output,
-    }
+    feasibility = report.feasibility | {RefusalReason.SIMULATION: simulation_summary(task, len(kept), n_all)}
+    return report.model_copy(
+        update={
+            "episodes": episodes,
+            "rejected": report.rejected + failed,
+            "timing": timing,
+            "feasibility": feasibility,
+            "simulation": SimulationCounts(task=task, replayed=n_all, succeeded=len(kept)),
+            "output": output,
+        }
+    )
 
 
 def keep_successes(
     dataset_path: str | os.PathLike,
-    report: dict,
+    report: AugmentReport | Mapping[str, Any],
     task: str,
     out_path: str | os.PathLike,
     *,
@@ -112,9 +123,10 @@ def keep_successes(
     allow_empty: bool = False,
     overwrite: bool = False,
     on_progress: Callable[[float, str], None] | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Replay every episode of the augmented dataset at ``dataset_path`` in ``task`` and write the
-    ones that succeed to ``out_path``; returns the updated copy of ``report`` (its augment report).
+    ones that succeed to ``out_path``; returns the updated copy of ``report`` (its augment report, as
+    an :class:`~dockanywhere.core.report.AugmentReport` or its JSON form), in its JSON form.
 
     env: reuse a dock env of ``task`` (any observation mode; default: a new ``state`` env, closed
     after). allow_empty: when no episode succeeds, return the report (``"output": None``, nothing
@@ -126,6 +138,7 @@ def keep_successes(
     t0 = time.perf_counter()
     task_spec(task)
     src = open_dataset(dataset_path)
+    report = parse_report(report)
     _check(src, report)
     if env is not None and env.unwrapped.task_spec.name != task:
         raise ValueError(f"validate: the env runs {env.unwrapped.task_spec.name}, not {task}")
@@ -133,7 +146,7 @@ def keep_successes(
     try:
         env = _own_env(task) if own else env
         with DatasetWriter(out_path, src.attrs, overwrite=overwrite) as writer:
-            kept, failed = _replay_all(env, src, report["episodes"], task, writer, progress, on_progress)
+            kept, failed = _replay_all(env, src, report.episodes, task, writer, progress, on_progress)
             if not kept:
                 if not allow_empty:
                     raise AugmentError(_nothing_succeeded(task, failed))
@@ -143,29 +156,36 @@ def keep_successes(
     finally:
         if own and env is not None:
             env.close()
-    return _updated(report, kept, failed, task, time.perf_counter() - t0, str(out_path) if kept else None)
+    seconds = time.perf_counter() - t0
+    return _updated(report, kept, failed, task, seconds, str(out_path) if kept else None).to_json()
 
 
 def _replay_all(
-    env, src: SourceDataset, entries: list[dict], task: str, writer: DatasetWriter, progress: bool, on_progress
-) -> tuple[list[tuple[dict, int]], list[dict]]:
+    env,
+    src: SourceDataset,
+    entries: list[EpisodeReport],
+    task: str,
+    writer: DatasetWriter,
+    progress: bool,
+    on_progress: Callable[[float, str], None] | None,
+) -> tuple[list[tuple[EpisodeReport, int]], list[Refusal]]:
     """Replay each episode, copying the successes into ``writer``; returns (kept entries with their
-    first success frame, rejection dicts)."""
+    first success frame, refusals)."""
     from tqdm import tqdm
 
-    kept: list[tuple[dict, int]] = []
-    failed: list[dict] = []
+    kept: list[tuple[EpisodeReport, int]] = []
+    failed: list[Refusal] = []
     for i, entry in enumerate(tqdm(entries, unit="ep", desc="simulate", disable=not progress)):
         ep = src.episode(i)
         t = first_success(env, ep, src.attrs)
         if t is None:
             failed.append(
-                {
-                    "source_episode": entry.get("source_episode", ep.source_episode),
-                    "dock": entry.get("dock"),
-                    "reason": RefusalReason.SIMULATION,
-                    "detail": f"replayed in {task} at its dock: the task did not succeed in {ep.num_frames} frames",
-                }
+                Refusal(
+                    source_episode=entry.source_episode,
+                    dock=entry.dock,
+                    reason=RefusalReason.SIMULATION,
+                    detail=f"replayed in {task} at its dock: the task did not succeed in {ep.num_frames} frames",
+                )
             )
         else:
             writer.add_episode(**ep.written())
@@ -175,6 +195,6 @@ def _replay_all(
     return kept, failed
 
 
-def _nothing_succeeded(task: str, failed: list[dict]) -> str:
-    first = f"; first: {failed[0]['detail']}" if failed else ""
+def _nothing_succeeded(task: str, failed: list[Refusal]) -> str:
+    first = f"; first: {failed[0].detail}" if failed else ""
     return f"no episode succeeded in simulation ({simulation_summary(task, 0, len(failed))}){first}"

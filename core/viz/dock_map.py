@@ -14,17 +14,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from dockanywhere.core.atomic import atomic_path  # noqa: E402
+from dockanywhere.core.report import AugmentReport, ReportLike, parse_report  # noqa: E402
+from dockanywhere.core.vocabulary import RefusalReason  # noqa: E402
 
 REASON_COLOURS = {
-    "visibility": "tab:purple",
-    "reachability": "tab:red",
-    "collision": "tab:orange",
-    "planning": "tab:brown",
-    "budget": "tab:gray",
-    "simulation": "tab:pink",
-    "placement": "tab:olive",
+    RefusalReason.VISIBILITY: "tab:purple",
+    RefusalReason.REACHABILITY: "tab:red",
+    RefusalReason.COLLISION: "tab:orange",
+    RefusalReason.PLANNING: "tab:brown",
+    RefusalReason.BUDGET: "tab:gray",
+    RefusalReason.SIMULATION: "tab:pink",
+    RefusalReason.PLACEMENT: "tab:olive",
 }
-
 
 #: a dock is drawn as an arrow from its position along the base's heading (yaw)
 ARROW_MEANING = "arrow: base position and heading (yaw)"
@@ -56,7 +57,7 @@ class MapObject:
     names: dict[str, list[int]]
 
 
-def scene_objects(report: dict) -> list[MapObject]:
+def scene_objects(report: ReportLike) -> list[MapObject]:
     """The report's objects, one per object rather than one per source episode.
 
     Automatic segmentation names objects per episode (``object_1`` may be the mug in one episode and
@@ -64,11 +65,11 @@ def scene_objects(report: dict) -> list[MapObject]:
     episode; other objects are matched by name.
     """
     groups: dict[tuple, list[tuple[str, int, list[float]]]] = {}
-    for src in report.get("source_episodes", []):
-        targets = src.get("stage_targets") or []
-        for obj in src.get("objects", []):
-            key = ("stage", targets.index(obj["name"])) if obj["name"] in targets else ("name", obj["name"])
-            groups.setdefault(key, []).append((obj["name"], src.get("episode", -1), obj["centre"][:2]))
+    for src in parse_report(report).source_episodes:
+        targets = src.stage_targets
+        for obj in src.objects:
+            key = ("stage", targets.index(obj.name)) if obj.name in targets else ("name", obj.name)
+            groups.setdefault(key, []).append((obj.name, src.episode, obj.centre[:2]))
     out = []
     for (kind, which), members in sorted(groups.items(), key=lambda kv: (kv[0][0] != "stage", kv[0][1])):
         xy = np.asarray([m[2] for m in members], dtype=np.float64)
@@ -89,7 +90,7 @@ def _label_text(obj: MapObject, episodes: int) -> str:
     return f"{obj.title}\n{detail}; spread {obj.spread_m * 100:.1f} cm"
 
 
-def _draw_objects(ax, report: dict) -> list:
+def _draw_objects(ax, report: AugmentReport) -> list:
     """One marker per object and its label, stacked in a column right of the axes (sorted by y, so
     the leader lines do not cross and the labels cannot overlap)."""
     objs = scene_objects(report)
@@ -106,7 +107,7 @@ def _draw_objects(ax, report: dict) -> list:
         zorder=5,
         label="objects (mean over source episodes)",
     )
-    n_eps = len(report.get("source_episodes", []))
+    n_eps = len(report.source_episodes)
     texts = []
     order = np.argsort(-c[:, 1], kind="stable")
     top = 0.5 + LABEL_SPACING * (len(objs) - 1) / 2
@@ -128,17 +129,18 @@ def _draw_objects(ax, report: dict) -> list:
     return texts
 
 
-def dock_map_figure(report: dict, *, title: str | None = None):
+def dock_map_figure(report: ReportLike, *, title: str | None = None):
     """The report's dock map as a matplotlib figure (see :func:`plot_dock_map`)."""
+    report = parse_report(report)
     fig, ax = plt.subplots(figsize=(9, 7), dpi=110)
     _draw_objects(ax, report)
-    source_docks = {tuple(src["dock"]) for src in report.get("source_episodes", [])}
+    source_docks = {src.dock for src in report.source_episodes}
     for k, dock in enumerate(sorted(source_docks)):
         _arrow(ax, dock, "k", size=0.07, width=0.006, label=f"source dock ({ARROW_MEANING})" if k == 0 else None)
         ax.scatter([dock[0]], [dock[1]], color="k", marker="o", s=40)
-    for i, ep in enumerate(report.get("episodes", [])):
-        _arrow(ax, ep["dock"], "tab:green", width=0.003, label=f"new dock ({ARROW_MEANING})" if i == 0 else None)
-        path = np.asarray(ep.get("ee_path", []))
+    for i, ep in enumerate(report.episodes):
+        _arrow(ax, ep.dock, "tab:green", width=0.003, label=f"new dock ({ARROW_MEANING})" if i == 0 else None)
+        path = np.asarray(ep.ee_path)
         if len(path):
             ax.plot(
                 path[:, 0],
@@ -149,13 +151,13 @@ def dock_map_figure(report: dict, *, title: str | None = None):
                 lw=1,
                 label="replanned EE paths" if i == 0 else None,
             )
-    if report.get("episodes"):
-        d = np.asarray([e["dock"] for e in report["episodes"]])
+    if report.episodes:
+        d = np.asarray([e.dock for e in report.episodes])
         ax.scatter(d[:, 0], d[:, 1], color="tab:green", s=25, label=f"accepted ({len(d)})", zorder=4)
-    by_reason: dict[str, list] = {}
-    for r in report.get("rejected", []):
-        if r.get("dock") is not None:
-            by_reason.setdefault(r["reason"], []).append(r["dock"])
+    by_reason: dict[RefusalReason, list] = {}
+    for r in report.rejected:
+        if r.dock is not None:
+            by_reason.setdefault(r.reason, []).append(r.dock)
     for reason, docks in by_reason.items():
         d = np.asarray(docks)
         ax.scatter(
@@ -172,14 +174,13 @@ def dock_map_figure(report: dict, *, title: str | None = None):
     ax.set_ylabel("world y (m)")
     ax.grid(True, alpha=0.3)
     ax.set_title(
-        title
-        or f"dock map: {len(report.get('episodes', []))} accepted, {sum(len(v) for v in by_reason.values())} refused"
+        title or f"dock map: {len(report.episodes)} accepted, {sum(len(v) for v in by_reason.values())} refused"
     )
     ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.1), fontsize=8, ncol=2)
     return fig
 
 
-def plot_dock_map(report: dict, out_path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_dock_map(report: ReportLike, out_path: str | os.PathLike, *, title: str | None = None) -> Path:
     """Draw the report's dock map into ``out_path`` (PNG) and return its path."""
     fig = dock_map_figure(report, title=title)
     out = Path(out_path)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import frames
+from ..report import AugmentReport, EpisodeReport, parse_report
 from .viewer import (
     ViewerConfig,
     ViewerResult,
@@ -48,19 +49,19 @@ def _open(dataset, describe=None):
     return open_dataset(dataset, load_description(describe) if describe else None)
 
 
-def _report_entry(report: dict, index: int, ep) -> dict:
-    eps = report.get("episodes") or []
+def _report_entry(report: AugmentReport, index: int, ep) -> EpisodeReport:
+    eps = report.episodes
     if index >= len(eps):
         raise ValueError(f"report: it lists {len(eps)} episodes, not episode {index} (is it this dataset's report?)")
     entry = eps[index]
-    if ep.source_episode is not None and entry.get("source_episode") != ep.source_episode:
+    if ep.source_episode is not None and entry.source_episode != ep.source_episode:
         raise ValueError(
-            f"report: episode {index} came from source episode {entry.get('source_episode')} there, "
+            f"report: episode {index} came from source episode {entry.source_episode} there, "
             f"{ep.source_episode} in the dataset (is it this dataset's report?)"
         )
-    if entry.get("frames") and entry["frames"][1] - entry["frames"][0] != ep.num_frames:
+    if entry.num_frames != ep.num_frames:
         raise ValueError(
-            f"report: episode {index} has {entry['frames'][1] - entry['frames'][0]} frames there, "
+            f"report: episode {index} has {entry.num_frames} frames there, "
             f"{ep.num_frames} in the dataset (is it this dataset's report?)"
         )
     return entry
@@ -79,12 +80,12 @@ def _segments(ep) -> list[dict]:
     return [s.to_dict() for s in segment_trajectory(act[:, :3, 3], step_rot, grip, anchors, cfg).segments]
 
 
-def _label_names(attrs, report: dict | None, entry: dict | None) -> dict[int, str]:
+def _label_names(attrs, report: AugmentReport | None, entry: EpisodeReport | None) -> dict[int, str]:
     names = {int(o.label): o.name for o in attrs.objects if getattr(o, "label", None) is not None}
     if report is not None and entry is not None:
-        for src in report.get("source_episodes", []):
-            if src.get("episode") == entry.get("source_episode"):
-                names |= {int(o["label"]): o["name"] for o in src.get("objects", []) if o.get("label") is not None}
+        for src in report.source_episodes:
+            if src.episode == entry.source_episode:
+                names |= {o.label: o.name for o in src.objects}
     return names
 
 
@@ -139,16 +140,19 @@ def view_episode(
     config = config or ViewerConfig()
     ds = _open(dataset)
     ep = ds.episode(index)
-    report, render = _load_json(report, "report"), _load_json(render, "render")
-    entry = _report_entry(report, index, ep) if report is not None else None
+    aug = parse_report(report) if report is not None else None
+    render = _load_json(render, "render")
+    entry = _report_entry(aug, index, ep) if aug is not None else None
     src_ds = _open(source, describe) if source is not None else None
     src_ep = None
     if src_ds is not None:
-        j = ep.source_episode if ep.source_episode is not None else (entry or {}).get("source_episode")
+        j = ep.source_episode if ep.source_episode is not None else (entry.source_episode if entry else None)
         if j is None:
             raise ValueError(f"episode {index} has no meta/source_episode: cannot tell which source episode to show")
         src_ep = src_ds.episode(int(j))
-    segments, remark = (entry["segments"], "") if entry is not None else _estimated_segments(ep, src_ep)
+    segments, remark = (
+        ([s.to_json() for s in entry.segments], "") if entry is not None else _estimated_segments(ep, src_ep)
+    )
     T = ep.num_frames
     kinds = frame_kinds(segments, T, "output")
     z = ep.point_cloud[..., 2] * 1000.0
@@ -179,7 +183,7 @@ def view_episode(
         kinds,
         source=src_side,
         tag=what,
-        label_names=_label_names(ds.attrs, report, entry),
+        label_names=_label_names(ds.attrs, aug, entry),
         camera=camera,
         heading=heading,
         notes=notes,

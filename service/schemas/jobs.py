@@ -7,6 +7,7 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from dockanywhere.core.docks import defaults
+from dockanywhere.core.report import AugmentSummary
 from dockanywhere.core.vocabulary import Planner
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
@@ -219,6 +220,12 @@ class EvaluateJobCreate(BaseModel):
         return self
 
 
+class AugmentJobResult(AugmentSummary):
+    """A succeeded augment job: its report's summary (``core.report``) and the artifacts to download."""
+
+    artifacts: list[str]
+
+
 class JobAccepted(BaseModel):
     id: str
     state: JobState
@@ -235,7 +242,8 @@ class JobPublic(BaseModel):
     started_at: datetime | None
     finished_at: datetime | None
     params: dict[str, Any]
-    result: dict[str, Any] | None
+    #: an augment job's is an AugmentJobResult; a train or evaluate job's names its own numbers
+    result: AugmentJobResult | dict[str, Any] | None
 
 
 class JobList(BaseModel):

@@ -91,12 +91,15 @@ def test_the_api_lists_the_core_tasks():
 
 
 def _part(source_episode: int, frames: list[int], succeeded: int, replayed: int) -> dict:
-    eps = [{"source_episode": source_episode, "dock": [0.0, 0.0, 0.0], "frames": f} for f in frames]
+    entry = {"segments": [], "checks": {"visibility": "checked"}, "robot_points": "rigid", "ee_path": []}
+    timed = {"stages_ms": {}, "wall_ms": 1.0}
+    eps = [{"source_episode": source_episode, "dock": [0.0, 0.0, 0.0], "frames": f} | entry | timed for f in frames]
     return {
         "source": "s",
         "episodes": eps,
         "rejected": [],
-        "source_episodes": [{}],
+        "source_episodes": [],
+        "output": f"part {source_episode}",
         "timing": {"simulation": 1.0},
         "feasibility": {
             "visibility": "checked",

@@ -26,6 +26,7 @@ from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.dataset import open_dataset
 from dockanywhere.core.merge import merge_parts
 from dockanywhere.core.pipeline import augment
+from dockanywhere.core.report import parse_report
 from dockanywhere.core.request import augment_config_from_request, validation_from_request
 from dockanywhere.core.viz.dock_map import plot_dock_map
 from dockanywhere.service import keys
@@ -37,6 +38,7 @@ from dockanywhere.service.queue import (
     part_step,
     step_part,
 )
+from dockanywhere.service.schemas.jobs import AugmentJobResult
 from dockanywhere.service.uploads import zip_directory
 
 from ..context import Throttle, WorkerContext, active_job, claim
@@ -143,9 +145,9 @@ def _compute_part(ctx: WorkerContext, job, part: int, lease: Lease, stage: Path)
             allow_empty=True,
             on_progress=_part_progress(ctx, job, part, lease, aug_share),
         )
-        if validation is not None and report["output"] is not None:
+        if validation is not None and parse_report(report).output is not None:
             out, report = _validate(ctx, job, part, lease, validation.task, out, report)
-        if report["output"] is not None:
+        if parse_report(report).output is not None:
             zip_directory(out, stage / "part.zip")
     write_json_atomic(stage / "report.json", report)
     log.info("job %s: augmented part %d", job.id, part)
@@ -192,12 +194,8 @@ def _artifacts(job) -> list[str]:
 
 
 def _result(report: dict, job) -> dict:
-    return {
-        "episodes": len(report["episodes"]),
-        "frames": report["episodes"][-1]["frames"][1] if report["episodes"] else 0,
-        "rejected": sum(1 for r in report["rejected"] if r["reason"] != "budget"),
-        "artifacts": _artifacts(job),
-    }
+    summary = parse_report(report).summary()
+    return AugmentJobResult(**summary.model_dump(), artifacts=_artifacts(job)).model_dump(mode="json")
 
 
 def assemble(ctx: WorkerContext, job_id: str) -> dict:
@@ -220,17 +218,18 @@ def _merge(ctx: WorkerContext, job) -> None:
         tmp = Path(tmp)
         parts = []
         for p in range(job.parts_total):
-            report = _read_json(ctx, keys.part_report(job.id, p))
+            report = parse_report(_read_json(ctx, keys.part_report(job.id, p)))
             path = None
-            if report["output"] is not None:
+            if report.output is not None:
                 path = ctx.download_zip(keys.part_dataset(job.id, p), tmp / f"p{p}.zarr", zarr_group=True)
             parts.append((path, report))
-        merged = merge_parts(parts, tmp / "dataset.zarr")
-        # the client's names for them, not this worker's paths
-        merged["source"], merged["output"] = f"dataset {job.params['dataset_id']}", keys.ARTIFACT_DATASET
+        merged = parse_report(merge_parts(parts, tmp / "dataset.zarr")).model_copy(
+            # the client's names for them, not this worker's paths
+            update={"source": f"dataset {job.params['dataset_id']}", "output": keys.ARTIFACT_DATASET}
+        )
         zip_directory(tmp / "dataset.zarr", tmp / keys.ARTIFACT_DATASET)
         plot_dock_map(merged, tmp / keys.ARTIFACT_DOCK_MAP)
-        write_json_atomic(tmp / keys.ARTIFACT_REPORT, merged, indent=1)
+        write_json_atomic(tmp / keys.ARTIFACT_REPORT, merged.to_json(), indent=1)
         viewers = write_viewers(ctx, job, tmp / "dataset.zarr", merged, tmp)
         if keys.ARTIFACT_LEROBOT in _artifacts(job):
             from dockanywhere.core.formats.lerobot import export_lerobot

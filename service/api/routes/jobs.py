@@ -16,6 +16,7 @@ from ...schemas.jobs import (
     ArtifactList,
     ArtifactPublic,
     AugmentJobCreate,
+    AugmentJobResult,
     EvaluateJobCreate,
     JobAccepted,
     JobList,
@@ -251,9 +252,9 @@ def _viewer_on_demand(state: AppState, job: JobRecord, name: str) -> JSONRespons
     """202 after queueing the worker step that makes an augment job's missing episode viewer; None
     when ``name`` is not a viewer this job can have."""
     episode = keys.viewer_episode(name)
-    if episode is None or job.kind != "augment" or job.state != "succeeded":
+    if episode is None or job.kind != JobKind.AUGMENT or job.state != JobState.SUCCEEDED or job.result is None:
         return None
-    n = int((job.result or {}).get("episodes", 0))
+    n = AugmentJobResult.model_validate(job.result).episodes
     if episode >= n:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"job {job.id} has {n} episodes, no episode {episode}")
     try:
