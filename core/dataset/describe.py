@@ -173,7 +173,7 @@ def _object(value: Any, i: int) -> ObjectSpec:
         if len(v) == 1 and v[0] == int(v[0]):
             return ObjectSpec(name=name.strip(), label=int(v[0]))
         if len(v) == 6:
-            return ObjectSpec(name=name.strip(), box=(tuple(v[:3]), tuple(v[3:])))
+            return ObjectSpec(name=name.strip(), box=((v[0], v[1], v[2]), (v[3], v[4], v[5])))
         raise DatasetError(f"name: cannot parse {value!r} (need name=label or name=x0,y0,z0,x1,y1,z1)")
 
 

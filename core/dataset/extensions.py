@@ -35,8 +35,8 @@ def split_extensions(raw: Any, schema: Schema, path: str = "") -> tuple[Any, Any
         if not isinstance(raw, list | tuple):
             return raw, None
         pairs = [split_extensions(v, schema[0], f"{path}[{i}]") for i, v in enumerate(raw)]
-        ext = [e or {} for _, e in pairs]
-        return [k for k, _ in pairs], (ext if any(ext) else None)
+        items = [e or {} for _, e in pairs]
+        return [k for k, _ in pairs], (items if any(items) else None)
     if not isinstance(raw, Mapping):
         return raw, None
     known_keys = tuple(schema)

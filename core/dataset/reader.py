@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -349,7 +350,7 @@ def _read_attrs(g: zarr.Group) -> dict[str, Any] | None:
 
 
 def open_dataset(
-    path: str | Path, description: Description | Mapping[str, Any] | str | Path | None = None
+    path: str | os.PathLike[str], description: Description | Mapping[str, Any] | str | Path | None = None
 ) -> SourceDataset:
     """Open and validate a dataset.
 

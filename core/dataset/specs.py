@@ -49,7 +49,7 @@ class ObjectSpec:
             object.__setattr__(self, "box", (tuple(b[0].tolist()), tuple(b[1].tolist())))
 
     def to_dict(self) -> dict[str, Any]:
-        if self.label is not None:
+        if self.label is not None or self.box is None:
             return {"name": self.name, "label": self.label}
         return {"name": self.name, "box": [list(self.box[0]), list(self.box[1])]}
 

@@ -75,7 +75,9 @@ class DatasetWriter:
     an empty directory) at close. chunk_frames: frames per chunk along time (100 by contract).
     """
 
-    def __init__(self, path: str | Path, attrs: DatasetAttrs, *, overwrite: bool = False, chunk_frames: int = 100):
+    def __init__(
+        self, path: str | os.PathLike[str], attrs: DatasetAttrs, *, overwrite: bool = False, chunk_frames: int = 100
+    ):
         if not isinstance(attrs, DatasetAttrs):
             raise DatasetError("attrs: need a DatasetAttrs")
         if attrs.action.mode != "absolute":

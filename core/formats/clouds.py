@@ -46,6 +46,6 @@ def sample_frames(
         pts[t, :, :3] = xyz[t, pick]
         if rgb is not None:
             pts[t, :, 3:] = rgb[t, pick]
-        if lab is not None:
+        if lab is not None and labels is not None:
             lab[t] = labels[t, pick]
     return pts, lab

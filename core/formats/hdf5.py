@@ -7,6 +7,7 @@ exceptions never reach the user.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,7 +19,7 @@ from dockanywhere.core.dataset import DatasetError
 
 
 @contextmanager
-def open_h5(path: str | Path) -> Iterator[h5py.File]:
+def open_h5(path: str | os.PathLike[str]) -> Iterator[h5py.File]:
     """Open ``path`` read-only; a missing, truncated or non-HDF5 file is a one-line DatasetError."""
     p = Path(path)
     if not p.is_file():

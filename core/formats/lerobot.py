@@ -60,10 +60,10 @@ def _column_names(layout, width: int, prefix: str) -> list[str]:
     return names
 
 
-def features(src: SourceDataset) -> dict[str, dict]:
+def features(src: SourceDataset) -> dict[str, dict[str, Any]]:
     """LeRobot's feature dictionary for ``src``."""
     ep = src.episode(0)
-    out = {
+    out: dict[str, dict[str, Any]] = {
         STATE: {
             "dtype": "float32",
             "shape": [ep.state.shape[1]],
@@ -82,7 +82,7 @@ def features(src: SourceDataset) -> dict[str, dict]:
     }
     if src.has_point_label:
         out[POINT_LABEL] = {"dtype": "uint8", "shape": [src.num_points], "names": None}
-    if src.has_joint_pos:
+    if ep.joint_pos is not None:
         out[JOINT_POS] = {"dtype": "float32", "shape": [ep.joint_pos.shape[1]], "names": None}
     out["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
     for k in INDEX_FEATURES[1:]:

@@ -28,6 +28,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from dockanywhere.core import frames
@@ -101,7 +102,7 @@ def rebuild_scene(env_info: dict) -> Scene:
     except gym.error.Error as e:
         raise DatasetError(f"env_info.env_id: cannot build {env_info['env_id']!r} ({e})") from None
     try:
-        u = env.unwrapped
+        u: Any = env.unwrapped  # ManiSkill's env, which gymnasium's stubs do not describe
         u.reset(seed=0)
         robot = u.agent.robot
         if robot.name != ROBOT_UID:
@@ -110,7 +111,7 @@ def rebuild_scene(env_info: dict) -> Scene:
         for link in robot.links:
             for i in np.asarray(link.per_scene_id).astype(int).ravel():
                 ids[int(i)] = LABEL_ROBOT
-        objects = []
+        objects: list[ObjectSpec] = []
         for sid, obj in sorted(u.segmentation_id_map.items()):
             if isinstance(obj, Actor) and obj.px_body_type == "dynamic":
                 label = 2 + len(objects)

@@ -90,7 +90,12 @@ def _points(f, demo: str, T: int, cfg: ImportConfig) -> np.ndarray:
         rgb = cloud[..., 3:6] if cloud.shape[2] == 6 and cfg.rgb else None
         xyz = cloud[..., :3]
         pts, _ = sample_frames(
-            xyz, np.isfinite(xyz).all(axis=-1), cfg.workspace, cfg.num_points, rgb=rgb, key=f"{demo}/obs/{key}"
+            xyz,
+            np.asarray(np.isfinite(xyz).all(axis=-1)),
+            cfg.workspace,
+            cfg.num_points,
+            rgb=rgb,
+            key=f"{demo}/obs/{key}",
         )
         return pts
     depth_keys = [k for k in obs_keys if k.endswith("_depth")]
@@ -112,6 +117,7 @@ def _points(f, demo: str, T: int, cfg: ImportConfig) -> np.ndarray:
         raise DatasetError(
             f"{name}: {demo}: depth '{depth_keys[0]}' needs the camera's parameters: {' and '.join(missing)} missing"
         )
+    assert K is not None and ext is not None  # both present: checked above
     xyz, valid = depth_points(depth.reshape(depth.shape[:3]), K, ext)
     rgb = None
     if cfg.rgb and f"{cam}_image" in f[f"{demo}/obs"]:
@@ -173,9 +179,9 @@ def import_robomimic(
     Nothing is written under ``out`` unless every demo converts.
     """
     cfg = cfg or ImportConfig()
-    dock = np.asarray(dock, dtype=np.float64)
-    if dock.shape != (3,) or not np.isfinite(dock).all():
-        raise DatasetError(f"dock: need three finite numbers x, y, yaw, got {dock.tolist()}")
+    base = np.asarray(dock, dtype=np.float64)
+    if base.shape != (3,) or not np.isfinite(base).all():
+        raise DatasetError(f"dock: need three finite numbers x, y, yaw, got {base.tolist()}")
     layouts = sim_layout(cfg.rotation)
     with open_h5(path) as f:
         demos = group_keys(f, "data", "demo_")
@@ -193,5 +199,5 @@ def import_robomimic(
         with DatasetWriter(out, attrs, overwrite=overwrite) as writer:
             for demo in tqdm(demos, desc="import", unit="demo", disable=not progress):
                 e = _demo(f, f"data/{demo}", cfg, layouts)
-                writer.add_episode(e["point_cloud"], e["state"], e["action"], base_pose=dock, joint_pos=e["joint_pos"])
+                writer.add_episode(e["point_cloud"], e["state"], e["action"], base_pose=base, joint_pos=e["joint_pos"])
     return {"format": "robomimic", "out": str(out), "task": task, "episodes": len(demos)}

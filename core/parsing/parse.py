@@ -114,7 +114,7 @@ def parse_episode(episode, attrs, cfg: ParseConfig) -> ParsedEpisode:
     if seg_cfg.anchor == "object":
         if any(k is None for k in stage_objects):
             raise ParseError(f"episode {episode.index}: segment anchor 'object' needs an object per stage")
-        anchors = objects.centres[stage_objects]
+        anchors = objects.centres[[k for k in stage_objects if k is not None]]
     notes: list[str] = []
     if cfg.boundaries is not None:
         try:

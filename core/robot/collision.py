@@ -103,6 +103,7 @@ def fit_spheres(points: np.ndarray, max_spheres: int = 6) -> tuple[np.ndarray, n
         cost = float(r.max()) + 0.005 * len(r)
         if best is None or cost < best[0]:
             best = (cost, c, r)
+    assert best is not None  # max_spheres >= 1
     return best[1], best[2]
 
 
@@ -125,7 +126,7 @@ def _srdf_disabled(model: RobotModel) -> set[frozenset[str]]:
     if not srdf.is_file():
         return set()
     root = ET.parse(srdf).getroot()
-    return {frozenset((e.get("link1"), e.get("link2"))) for e in root.iter("disable_collisions")}
+    return {frozenset((e.get("link1", ""), e.get("link2", ""))) for e in root.iter("disable_collisions")}
 
 
 def _self_pairs(model: RobotModel, joint, link, center, radius) -> np.ndarray:
@@ -154,15 +155,18 @@ def _self_pairs(model: RobotModel, joint, link, center, radius) -> np.ndarray:
 @functools.cache
 def sphere_model(model: RobotModel) -> SphereModel:
     """Fit (once per model, cached) the sphere model of ``model``'s collision geometry."""
-    joint, link, center, radius = [], [], [], []
+    joints: list[int] = []
+    links: list[int] = []
+    centers: list[np.ndarray] = []
+    radii: list[np.ndarray] = []
     for li, (j, pts) in sorted(_link_points(model).items()):
         c, r = fit_spheres(pts)
-        joint += [j] * len(r)
-        link += [li] * len(r)
-        center.append(c)
-        radius.append(r)
-    joint, link = np.array(joint), np.array(link)
-    center, radius = np.concatenate(center), np.concatenate(radius)
+        joints += [j] * len(r)
+        links += [li] * len(r)
+        centers.append(c)
+        radii.append(r)
+    joint, link = np.array(joints), np.array(links)
+    center, radius = np.concatenate(centers), np.concatenate(radii)
     pairs = _self_pairs(model, joint, link, center, radius)
     return SphereModel(tuple(model.link_names), joint, link, center, radius, pairs)
 
@@ -276,8 +280,7 @@ class CollisionChecker:
     def _set_scene(self, scene: SceneObstacles | None) -> None:
         self.scene = scene
         self._reach = float(self.spheres.radius[self.spheres.moving].max()) + self.margin + 1e-6
-        has = scene is not None and scene.tree is not None
-        self._broad = _Broadphase(scene.points, self._reach) if has else None
+        self._broad = _Broadphase(scene.points, self._reach) if scene is not None and scene.tree is not None else None
 
     def sphere_centers(self, qs) -> np.ndarray:
         """World sphere centres (K, S, 3) float64 m for configurations ``qs`` (K, dof) rad."""
@@ -293,6 +296,7 @@ class CollisionChecker:
         if self._broad is not None:
             near = self._broad.candidates(cm) if np.isfinite(bound) else np.ones(len(cm), dtype=bool)
             if near.any():
+                assert self.scene is not None and self.scene.tree is not None  # a broadphase has a scene
                 d[near] = self.scene.tree.query(cm[near], k=1, distance_upper_bound=bound)[0]
         return d.reshape(len(c), -1) - r
 

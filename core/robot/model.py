@@ -160,7 +160,9 @@ class RobotModel:
         #: (4, 4) dock_T_armbase
         self.mount = frames.pose_matrix(mount[:3], rot)
         #: (4, 4) tcp_T_ee (dataset end effector in the URDF ee frame)
-        self.tcp_T_ee = frames.pose_matrix(np.zeros(3), frames.rotation_to_matrix(cfg.ee_rotation, "quat_wxyz"))
+        self.tcp_T_ee = frames.pose_matrix(
+            np.zeros(3), frames.rotation_to_matrix(np.asarray(cfg.ee_rotation), "quat_wxyz")
+        )
         self.ee_T_tcp = frames.invert(self.tcp_T_ee)
         geom_frames = {g.parentFrame for g in (*coll.geometryObjects, *vis.geometryObjects)}
         self.link_fids = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY and i in geom_frames]
@@ -302,6 +304,7 @@ class RobotModel:
                 best = IKResult(qs.copy(), ok, pe, re)
             if ok:
                 return best
+        assert best is not None  # restarts >= 0: one attempt at least
         return best
 
     def ik_trajectory(

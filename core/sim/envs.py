@@ -206,7 +206,7 @@ def dock_pose(dock) -> Any:
 
 def _dock_class(spec: TaskSpec):
     module, name = spec.base.split(":")
-    base = getattr(importlib.import_module(module), name)
+    base: Any = getattr(importlib.import_module(module), name)
 
     class DockEnv(base):
         """``base`` with the robot root at a dock and one fixed world camera (see module doc)."""

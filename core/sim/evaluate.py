@@ -112,25 +112,34 @@ def _same_objects(a: dict | None, b: dict | None) -> bool:
     return a.keys() == b.keys() and all(np.allclose(a[k], b[k], atol=1e-9) for k in a)
 
 
-def dataset_case_objects(dataset: str | Path | SourceDataset) -> dict[tuple[float, float, float], list]:
+#: a dock as a dictionary key: ``(x m, y m, yaw rad)`` world
+DockKey = tuple[float, float, float]
+
+
+def dock_key(dock) -> DockKey:
+    x, y, yaw = (float(v) for v in dock)
+    return x, y, yaw
+
+
+def dataset_case_objects(dataset: str | Path | SourceDataset) -> dict[DockKey, list]:
     """Dock -> the moved objects of each of its episodes (``{name: M}`` or None), in the order of
     :func:`dataset_cases`' seeds: what ``evaluate(case_objects=...)`` re-creates after each reset."""
     src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
-    out: dict[tuple[float, float, float], list] = {}
+    out: dict[DockKey, list] = {}
     for i, d in enumerate(src.base_poses):
         m = None if src.object_transforms is None else src.object_transforms[i]
-        out.setdefault(tuple(float(v) for v in d), []).append(placement_of(src.attrs.objects, m))
+        out.setdefault(dock_key(d), []).append(placement_of(src.attrs.objects, m))
     return out
 
 
-def dataset_cases(dataset: str | Path | SourceDataset) -> dict[tuple[float, float, float], list[int]]:
+def dataset_cases(dataset: str | Path | SourceDataset) -> dict[DockKey, list[int]]:
     """Dock -> env seeds recorded there, for evaluating a ReplayPolicy on exactly those cases."""
     src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
     if src.env_seeds is None:
         raise ValueError("the dataset has no meta/env_seed")
-    cases: dict[tuple[float, float, float], list[int]] = {}
+    cases: dict[DockKey, list[int]] = {}
     for d, s in zip(src.base_poses, src.env_seeds, strict=True):
-        cases.setdefault(tuple(float(v) for v in d), []).append(int(s))
+        cases.setdefault(dock_key(d), []).append(int(s))
     return cases
 
 
@@ -162,12 +171,14 @@ def run_policy_episode(
         env_seed=int(seed), dock=np.asarray(dock, dtype=np.float64), env=env, objects=objects, **ctx_base
     )
     policy = policy_factory(ctx)
-    attrs, last, pending = ctx.attrs, OPEN, []
+    attrs, last = ctx.attrs, OPEN
+    pending: list[np.ndarray] = []
     rows: dict[str, list] = {k: [] for k in (*ROLLOUT_KEYS, "action")}
-    success, steps = False, max_steps
+    succeeded, steps = False, max_steps
     for t in range(max_steps):
         fr = observer.frame(obs, last) if record or not pending else None
         if not pending:
+            assert fr is not None  # observed whenever the policy is asked
             out = np.asarray(
                 policy.act(
                     {
@@ -181,15 +192,16 @@ def run_policy_episode(
             pending = list(out.reshape(-1, attrs.action.width))
         row = pending.pop(0)
         if record:
+            assert fr is not None  # observed at every step when recording
             for k in ROLLOUT_KEYS:
                 rows[k].append(fr[k])
             rows["action"].append(np.asarray(row, dtype=np.float32))
         obs, _, _, _, info = env.step(sim_action(row, attrs, base_pose(env)))
         last = float(row[attrs.action.gripper[0]])
         if check(info):
-            success, steps = True, t + 1
+            succeeded, steps = True, t + 1
             break
-    result = {"success": success, "steps": steps}
+    result: dict[str, Any] = {"success": succeeded, "steps": steps}
     if record:
         result["frames"] = {k: np.stack(v) for k, v in rows.items()}
     return result
@@ -228,12 +240,12 @@ def evaluate(
     rgb: bool = False,
     max_steps: int | None = None,
     report: str | Path | None = None,
-    cases: dict[tuple[float, float, float], list[int]] | None = None,
+    cases: dict[DockKey, list[int]] | None = None,
     env=None,
     success: str = TASK,
     on_episode: Callable[[int, int], None] | None = None,
     record_rollout: str | Path | None = None,
-    case_objects: dict[tuple[float, float, float], list] | None = None,
+    case_objects: dict[DockKey, list] | None = None,
 ) -> dict:
     """Success table of ``policy_factory`` on ``task`` at each dock.
 
@@ -252,7 +264,7 @@ def evaluate(
     """
     spec = task_spec(task)
     seeds = [int(s) for s in (env_seeds if env_seeds is not None else range(seed, seed + episodes))]
-    plan = cases if cases is not None else {tuple(float(v) for v in d): seeds for d in docks}
+    plan = cases if cases is not None else {dock_key(d): seeds for d in docks}
     if not plan or not all(plan.values()):
         raise ValueError("evaluate: need at least one dock and one episode")
     if camera is None and attrs is not None and attrs.camera is not None:
@@ -292,7 +304,7 @@ def evaluate(
                     record=rec,
                     objects=objects,
                 )
-                if rec:
+                if rec and record_rollout is not None:
                     write_rollout(record_rollout, attrs, r, dock, s)
                     rollout = {
                         "dock": list(dock),

@@ -11,6 +11,7 @@ of edited data do not hinge on the very last step.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -153,7 +154,7 @@ def record(
     }
 
 
-def sim_attrs(path: str | Path) -> dict | None:
+def sim_attrs(path: str | os.PathLike[str]) -> dict | None:
     """The ``dockanywhere_sim`` attribute of a dataset, or None (augmented outputs do not carry it)."""
     try:
         return dict(zarr.open_group(str(path), mode="r").attrs.get(SIM_ATTR) or {}) or None

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .envs import object_pose
@@ -28,7 +30,7 @@ class SuccessCheck:
             raise ValueError(f"success: one of {', '.join(SUCCESS_MODES)}, got {mode!r}")
         self.mode = mode
         self._z0 = 0.0
-        self._env = None
+        self._env: Any = None
 
     def start(self, env) -> None:
         self._env = env

@@ -151,11 +151,11 @@ def generate_actions(
         out_segs.append({"kind": seg.kind, "source": [seg.start, seg.stop], "output": [cursor, cursor + len(q)]})
         cursor += len(q)
         q_prev = q[-1]
-    poses = np.concatenate(poses)
+    path = np.concatenate(poses)
     if segs[0].kind == SegmentKind.MOTION:
         # exactly the carried start pose, not its IK solution's FK (within IK tolerance)
-        poses[0] = frames.dock_displacement(source_dock, dock) @ parsed.action_poses[0]
-    return GeneratedActions(poses, np.concatenate(joints), np.concatenate(src_frames), out_segs)
+        path[0] = frames.dock_displacement(source_dock, dock) @ parsed.action_poses[0]
+    return GeneratedActions(path, np.concatenate(joints), np.concatenate(src_frames), out_segs)
 
 
 def _plan(robot, checker, parsed, seg, q_a, q_b, dock, *, include_start: bool, cfg: ActionConfig) -> np.ndarray:

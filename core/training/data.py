@@ -163,7 +163,7 @@ class DP3SequenceDataset(Dataset):
         return self._gather(self._idx[torch.as_tensor(list(items), dtype=torch.long)])
 
 
-def _batched(batch: Mapping[str, torch.Tensor]) -> Mapping[str, torch.Tensor]:
+def _batched(batch: Any) -> Mapping[str, torch.Tensor]:
     """collate_fn for ``__getitems__``: the batch is already stacked."""
     return batch
 
@@ -203,13 +203,21 @@ def make_datasets(
 ) -> tuple[DP3SequenceDataset, DP3SequenceDataset | None]:
     """Train and (if ``val_ratio > 0``) validation datasets, split by episode, DP3's padding."""
     val = val_episode_mask(arrays.num_episodes, val_ratio, seed)
-    kw = dict(
-        horizon=horizon, pad_before=n_obs_steps - 1, pad_after=n_action_steps - 1, point_cloud_steps=point_cloud_steps
-    )
-    train = DP3SequenceDataset(arrays, episode_mask=~val, **kw)
+
+    def split(mask: np.ndarray) -> DP3SequenceDataset:
+        return DP3SequenceDataset(
+            arrays,
+            horizon=horizon,
+            pad_before=n_obs_steps - 1,
+            pad_after=n_action_steps - 1,
+            episode_mask=mask,
+            point_cloud_steps=point_cloud_steps,
+        )
+
+    train = split(~val)
     if len(train) == 0:
         raise ValueError(f"dataset: no training window (episodes too short for horizon {horizon})")
-    return train, (DP3SequenceDataset(arrays, episode_mask=val, **kw) if val.any() else None)
+    return train, (split(val) if val.any() else None)
 
 
 __all__ = [

@@ -32,8 +32,8 @@ def open_loop_errors(
     ``gripper_error_mean`` (absolute, gripper units) and ``windows``.
     """
     c = policy.config
-    idx, _ = window_indices(arrays.episode_ends, c.horizon, c.n_obs_steps - 1, c.n_action_steps - 1, episode_mask)
-    idx = torch.from_numpy(idx[::stride])
+    found, _ = window_indices(arrays.episode_ends, c.horizon, c.n_obs_steps - 1, c.n_action_steps - 1, episode_mask)
+    idx = torch.from_numpy(found[::stride])
     if len(idx) == 0:
         raise ValueError("open-loop evaluation: no window")
     pc, st, ac = (torch.from_numpy(a) for a in (arrays.point_cloud, arrays.state, arrays.action))

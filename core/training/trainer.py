@@ -352,6 +352,7 @@ def train(
                 ckpt = _write_checkpoint(run, out)
                 _notify(on_progress, p.global_step / run.total_steps, "checkpoint")
     _notify(on_progress, 1.0, "done")
+    assert ckpt is not None  # a finished run's last epoch saves one
     return TrainResult(
         run_dir=out,
         checkpoint=ckpt,

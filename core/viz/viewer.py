@@ -15,8 +15,10 @@ plotly.js itself.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -171,7 +173,7 @@ def _colours(episode, mode: str, z_range: tuple[float, float]) -> np.ndarray:
     return height_indices(pc[..., 2] * 1000.0, *z_range)
 
 
-def _palette(mode: str) -> list[str] | tuple[str, ...] | str:
+def _palette(mode: str) -> Sequence[str] | str:
     return {"label": LABEL_PALETTE, "rgb": rgb_palette()}.get(mode, "Viridis")
 
 
@@ -469,7 +471,8 @@ def build_figure(
     shared = [bool((s.colour == s.colour[:1]).all()) for s in sides]
     scenes = ["scene", "scene2"][: len(sides)]
     domains = [[0.0, 0.5], [0.5, 1.0]] if source is not None else [[0.0, 1.0]]
-    data, animated = [], []
+    data: list[Any] = []
+    animated: list[int] = []
     for side, scene, sh in zip(sides, scenes, shared, strict=True):
         animated += [len(data), len(data) + 1]
         data += [_cloud_trace(side, scene, 0, sh, side.title), _ee_marker(side, scene, 0)]

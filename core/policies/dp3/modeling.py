@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Mapping
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -42,7 +43,7 @@ def make_noise_scheduler(config: DP3Config) -> DDIMScheduler:
     )
 
 
-def _flatten_batch(batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+def _flatten_batch(batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
     """Accept DP3's nested ``{"obs": {...}, "action": ...}`` as well as the flat layout used here."""
     if "obs" in batch:
         return {**batch["obs"], **{k: v for k, v in batch.items() if k != "obs"}}

@@ -28,6 +28,8 @@ class MinMaxNormalizer(nn.Module):
     normaliser is the identity until :meth:`fit` (or ``load_state_dict``) sets it.
     """
 
+    fitted: torch.Tensor  # a registered buffer
+
     def __init__(self, dims: Mapping[str, int], range_eps: float = 1e-4):
         super().__init__()
         if set(dims) != set(NORMALIZED_KEYS):

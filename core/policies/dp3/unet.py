@@ -13,6 +13,8 @@ conv), as in the original (where the finest skip is never consumed).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from typing import cast
 
 import torch
 from torch import nn
@@ -132,13 +134,13 @@ class ConditionalUnet1D(nn.Module):
         cond = torch.cat([self.step_encoder(t), global_cond], dim=-1)
         x = sample.transpose(1, 2)  # (B, Da, T): convolve over time
         skips = []
-        for level in self.down:
+        for level in cast("Iterable[_Level]", self.down):
             x = level.run_blocks(x, cond)
             skips.append(x)
             x = level.resample(x)
         for block in self.mid:
             x = block(x, cond)
-        for level in self.up:
+        for level in cast("Iterable[_Level]", self.up):
             x = torch.cat([x, skips.pop()], dim=1)
             x = level.resample(level.run_blocks(x, cond))
         return self.final(x).transpose(1, 2)
