@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The project's test command: lint, format check, type-check service and worker, then the whole test suite.
+# The project's test command: lint, format check, type-check core, service and worker, then the whole test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 .venv/bin/ruff check .

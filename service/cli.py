@@ -6,10 +6,12 @@ Nothing heavy is imported until a command runs, so ``--help`` works anywhere.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+from collections.abc import Iterator
 
 from .vocabulary import JobState
 
@@ -168,17 +170,25 @@ def _docks(texts: list[str]) -> list[list[float]]:
     return [parse_dock(t).tolist() for t in texts]
 
 
-def cmd_submit(args) -> int:
+@contextlib.contextmanager
+def _as_user_errors(server: str) -> Iterator[None]:
+    """A request the API refused, or a server that cannot be reached, is the user's to fix: a
+    ValueError, which the core CLI prints as one line."""
     import httpx
 
     from .client import ClientError
 
     try:
-        return _submit(args)
+        yield
     except ClientError as e:
         raise ValueError(str(e)) from None
     except httpx.HTTPError as e:
-        raise ValueError(f"{args.server}: {type(e).__name__}: {e}") from None
+        raise ValueError(f"{server}: {type(e).__name__}: {e}") from None
+
+
+def cmd_submit(args) -> int:
+    with _as_user_errors(args.server):
+        return _submit(args)
 
 
 def _need_token(args) -> None:
@@ -207,20 +217,13 @@ def _remote(args, queue) -> int:
     """Queue one job with ``queue(client)``; print its id, or with --wait its result as JSON."""
     import json
 
-    import httpx
-
-    from .client import Client, ClientError
+    from .client import Client
 
     _need_token(args)
-    try:
-        with Client(args.server, args.token) as c:
-            job = queue(c)
-            print(f"job {job['id']} queued", file=sys.stderr)
-            print(json.dumps(_wait(c, job["id"])["result"]) if getattr(args, "wait", False) else job["id"])
-    except ClientError as e:
-        raise ValueError(str(e)) from None
-    except httpx.HTTPError as e:
-        raise ValueError(f"{args.server}: {type(e).__name__}: {e}") from None
+    with _as_user_errors(args.server), Client(args.server, args.token) as c:
+        job = queue(c)
+        print(f"job {job['id']} queued", file=sys.stderr)
+        print(json.dumps(_wait(c, job["id"])["result"]) if getattr(args, "wait", False) else job["id"])
     return 0
 
 
@@ -247,18 +250,11 @@ def cmd_submit_evaluate(args) -> int:
 
 
 def cmd_jobs(args) -> int:
-    import httpx
-
-    from .client import Client, ClientError
+    from .client import Client
 
     _need_token(args)
-    try:
-        with Client(args.server, args.token) as c:
-            page = c.jobs(state=args.state, limit=args.limit)
-    except ClientError as e:
-        raise ValueError(str(e)) from None
-    except httpx.HTTPError as e:
-        raise ValueError(f"{args.server}: {type(e).__name__}: {e}") from None
+    with _as_user_errors(args.server), Client(args.server, args.token) as c:
+        page = c.jobs(state=args.state, limit=args.limit)
     for j in page["items"]:
         print(
             f"{j['id']}  {j['kind']:<8}  {j['state']:<9}  {round(100 * j['progress']):>3}%  {j['error'] or j['stage']}"

@@ -23,13 +23,13 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.dataset import DatasetAttrs, SourceDataset, open_dataset
 
 from .control import action_rows, sim_action
 from .envs import OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, placement_of, reset, task_spec
 from .expert import OPEN, ScriptedExpert
 from .observe import Observer, Workspace, contract_attrs
-from .replay import write_json_atomic
 from .success import TASK, SuccessCheck
 
 
@@ -344,5 +344,5 @@ def evaluate(
     if rollout is not None:
         out["rollout"] = rollout
     if report is not None:
-        write_json_atomic(report, out)
+        write_json_atomic(report, out, indent=1)
     return out

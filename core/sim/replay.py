@@ -10,12 +10,11 @@ base frame, :func:`.control.sim_action`). Success is the task's own ``success`` 
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
 import numpy as np
-from dockanywhere.core import atomic
+from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.dataset import SourceDataset, open_dataset
 
 from .control import sim_action
@@ -35,11 +34,6 @@ from .envs import (
 from .metrics import FidelityAccumulator, Rendered, error_stats_deg, error_stats_mm
 from .observe import Observer, Workspace, joint_positions, sample_cloud
 from .record import _success, sim_attrs
-
-
-def write_json_atomic(path: str | os.PathLike, obj: dict) -> None:
-    """Write a report as JSON, whole or not at all (:mod:`dockanywhere.core.atomic`)."""
-    atomic.write_json_atomic(path, obj, indent=1)
 
 
 def _workspace(src: SourceDataset, workspace: Workspace | None) -> Workspace:
@@ -160,5 +154,5 @@ def replay(
         "seconds": round(time.perf_counter() - t0, 2),
     }
     if report is not None:
-        write_json_atomic(report, out)
+        write_json_atomic(report, out, indent=1)
     return out
