@@ -18,8 +18,8 @@ from typing import Any
 
 from .dataset import DatasetWriter, open_dataset
 from .docks.feasibility import simulation_summary
-from .pipeline import AugmentError, nothing_accepted
-from .report import AugmentReport, ReportLike, SimulationCounts, parse_report
+from .pipeline import AugmentError
+from .report import AugmentReport, ReportLike, SimulationCounts, nothing_accepted, parse_report
 from .vocabulary import RefusalReason
 
 

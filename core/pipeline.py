@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -31,8 +31,9 @@ from .docks.placements import (
 from .docks.proposals import SampleSpec, sample_docks
 from .parallel import open_pool, run_in_child
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
-from .report import AugmentReport, EpisodeReport, Refusal, SourceEpisodeReport
+from .report import AugmentReport, EpisodeReport, Refusal, SourceEpisodeReport, nothing_accepted
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
+from .robot.collision import points_in_spheres
 from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
 from .synthesis.observations import SyntheticEpisode, synthesize
 from .vocabulary import RefusalReason, SegmentKind
@@ -172,7 +173,7 @@ class EpisodeAugmenter:
         q_src = self._source_joints()
         if len(q_src):
             own = CollisionChecker(self.robot, self.source_dock)
-            keep &= ~_swept(xyz, own.sphere_centers(q_src), own.spheres.radius + self.cfg.robot_clearance)
+            keep &= ~points_in_spheres(xyz, own.sphere_centers(q_src), own.spheres.radius + self.cfg.robot_clearance)
         return xyz[keep], masks.labels[0][keep]
 
     def _moved_scene(self, motions: np.ndarray) -> SceneObstacles:
@@ -422,26 +423,6 @@ def _augment_in_child(source: SourceDataset, cfg: AugmentConfig, robot: RobotMod
     return summary, results, dict(timer.total)
 
 
-def _swept(points: np.ndarray, centres: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Which points lie inside any sphere of any frame.
-
-    points ``(N, 3)``; centres ``(F, S, 3)`` world m; radius ``(S,)`` m. Returns ``(N,) bool``.
-    One ball query per sphere on a kd-tree of the points (C loops, no distance matrix).
-    """
-    from scipy.spatial import cKDTree
-
-    inside = np.zeros(len(points), dtype=bool)
-    if not len(points):
-        return inside
-    hits = cKDTree(points).query_ball_point(
-        centres.reshape(-1, 3), r=np.tile(radius, len(centres)), return_sorted=False
-    )
-    idx = [h for h in hits if h]
-    if idx:
-        inside[np.unique(np.concatenate(idx))] = True
-    return inside
-
-
 def _r(dock) -> tuple[float, float, float]:
     x, y, yaw = (round(float(v), 6) for v in dock)
     return x, y, yaw
@@ -615,11 +596,4 @@ def check_placement_names(spec: PlacementSpec, attrs) -> None:
             raise AugmentError(f"placement: unknown object {unknown[0]!r} (objects: {', '.join(names)})")
 
 
-def nothing_accepted(rejected: Sequence[Refusal]) -> str:
-    counts: dict[str, int] = defaultdict(int)
-    for r in rejected:
-        counts[r.reason] += 1
-    first = next((r for r in rejected if r.reason != RefusalReason.BUDGET), rejected[0] if rejected else None)
-    why = ", ".join(f"{n} {k}" for k, n in counts.items())
-    detail = f"; first: {first.reason}: {first.detail}" if first else ""
-    return f"no dock was accepted ({why}){detail}"
+# END

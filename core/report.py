@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -192,3 +193,15 @@ def parse_report(report: ReportLike | str | os.PathLike[str], what: str = "repor
         err = e.errors()[0]
         where = ".".join(str(p) for p in err["loc"]) or "the top level"
         raise ValueError(f"{what}: {where}: {err['msg']} (is it an augment report?)") from None
+
+
+def nothing_accepted(rejected: Sequence[Refusal]) -> str:
+    """Why an augmentation gave no episode, in one line: the refusals counted by reason, and the first
+    one that is not a spent budget."""
+    counts: dict[str, int] = defaultdict(int)
+    for r in rejected:
+        counts[r.reason] += 1
+    first = next((r for r in rejected if r.reason != RefusalReason.BUDGET), rejected[0] if rejected else None)
+    why = ", ".join(f"{n} {k}" for k, n in counts.items())
+    detail = f"; first: {first.reason}: {first.detail}" if first else ""
+    return f"no dock was accepted ({why}){detail}"

@@ -390,3 +390,21 @@ class CollisionChecker:
         p = self.scene.points
         col = (np.linalg.norm(p[:, :2] - base[:2], axis=1) < radius) & (p[:, 2] > floor_tol) & (p[:, 2] < base[2])
         return bool(col.any())
+
+
+def points_in_spheres(points: np.ndarray, centres: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Which points lie inside any sphere of any frame.
+
+    points ``(N, 3)``; centres ``(F, S, 3)`` world m; radius ``(S,)`` m. Returns ``(N,) bool``.
+    One ball query per sphere on a kd-tree of the points (C loops, no distance matrix).
+    """
+    inside = np.zeros(len(points), dtype=bool)
+    if not len(points):
+        return inside
+    hits = cKDTree(points).query_ball_point(
+        centres.reshape(-1, 3), r=np.tile(radius, len(centres)), return_sorted=False
+    )
+    idx = [h for h in hits if h]
+    if idx:
+        inside[np.unique(np.concatenate(idx))] = True
+    return inside
