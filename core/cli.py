@@ -10,6 +10,10 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Callable
+
+from .docks import defaults
+from .vocabulary import Planner, RefusalReason
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
@@ -59,11 +63,13 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         metavar="X,Y,YAW",
         help="explicit dock (m, m, rad); repeatable; write --dock=-0.1,0,0 for negative x",
     )
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--distance-ratio", type=_pair, default=(0.85, 1.15), metavar="LO,HI")
-    g.add_argument("--bearing-deg", type=_pair, default=(-20.0, 20.0), metavar="LO,HI")
-    g.add_argument("--yaw-deg", type=_pair, default=(-15.0, 15.0), metavar="LO,HI")
-    g.add_argument("--budget", type=int, help="proposals per source episode (default 25 x N)")
+    g.add_argument("--seed", type=int, default=defaults.SEED)
+    g.add_argument("--distance-ratio", type=_pair, default=defaults.DISTANCE_RATIO, metavar="LO,HI")
+    g.add_argument("--bearing-deg", type=_pair, default=defaults.BEARING_DEG, metavar="LO,HI")
+    g.add_argument("--yaw-deg", type=_pair, default=defaults.YAW_DEG, metavar="LO,HI")
+    g.add_argument(
+        "--budget", type=int, help=f"proposals per source episode (default {defaults.PROPOSALS_PER_DOCK} x N)"
+    )
     g = p.add_argument_group("object placements (each dock x each placement is one output)")
     g.add_argument(
         "--placement",
@@ -72,15 +78,27 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         help="move objects by (dx m, dy m, dyaw rad) about their centres; repeatable, one output each",
     )
     g.add_argument("--placements", type=int, metavar="M", help="sample M placements per dock (default 0: objects stay)")
-    g.add_argument("--placement-xy-m", type=float, default=0.05, metavar="R", help="sampled shift within a disc (m)")
-    g.add_argument("--placement-yaw-deg", type=float, default=30.0, metavar="Y", help="sampled turn within +-Y deg")
+    g.add_argument(
+        "--placement-xy-m",
+        type=float,
+        default=defaults.PLACEMENT_XY_M,
+        metavar="R",
+        help="sampled shift within a disc (m)",
+    )
+    g.add_argument(
+        "--placement-yaw-deg",
+        type=float,
+        default=defaults.PLACEMENT_YAW_DEG,
+        metavar="Y",
+        help="sampled turn within +-Y deg",
+    )
     g = p.add_argument_group("method")
     g.add_argument("--threshold", type=float, default=0.1, help="skill distance threshold (m)")
     g.add_argument("--anchor", choices=["contact", "object"], default="contact")
     g.add_argument("--no-fine-motion", action="store_true", help="skills are only the near-target frames")
     g.add_argument("--boundaries", type=_ints, metavar="0,S1,M2,S2", help="manual segment starts")
     g.add_argument("--scale-frames", action="store_true", help="scale motion frame counts with path length")
-    g.add_argument("--planner", default="RRTConnect")
+    g.add_argument("--planner", choices=list(Planner), default=Planner.RRT_CONNECT, help="OMPL planner of the motions")
     g.add_argument("--episodes", type=_ints, help="only these source episodes")
     g.add_argument(
         "--workers",
@@ -103,10 +121,19 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def build_parser(extensions=()) -> argparse.ArgumentParser:
+Handler = Callable[[argparse.Namespace], int]
+
+
+class Parser(argparse.ArgumentParser):
+    """The CLI's parser and the handler of each command."""
+
+    handlers: dict[str, Handler]
+
+
+def build_parser(extensions=()) -> Parser:
     """The parser; each extension ``register(subparsers) -> {command: handler}`` adds its commands
     (the service adds ``serve`` and ``submit``), recorded in ``parser.handlers``."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="dockanywhere",
         description=(
             "Turn demonstrations recorded at one docking point into physically consistent demonstrations "
@@ -232,7 +259,9 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_augment(args) -> int:
-    from .pipeline import augment, write_json_atomic
+    from .atomic import write_json_atomic
+    from .pipeline import augment
+    from .report import parse_report
     from .request import augment_config_from_request, validation_from_request
 
     req = augment_request(args)
@@ -250,16 +279,14 @@ def cmd_augment(args) -> int:
     else:
         report = _augment_validated(source, cfg, validation.task, args)
     if args.report:
-        write_json_atomic(args.report, report)
-    for warning in report.get("warnings", []):
+        write_json_atomic(args.report, report, indent=1)
+    rep = parse_report(report)
+    for warning in rep.warnings or []:
         print(f"dockanywhere: warning: {warning}", file=sys.stderr)
-    n_sim = sum(1 for r in report["rejected"] if r["reason"] == "simulation")
-    n_rej = sum(1 for r in report["rejected"] if r["reason"] not in ("budget", "simulation"))
+    n_sim = rep.refusals(RefusalReason.SIMULATION)
+    n_rej = len(rep.rejected) - rep.refusals(RefusalReason.BUDGET, RefusalReason.SIMULATION)
     sim = f", {n_sim} failed in simulation" if validation is not None else ""
-    print(
-        f"wrote {args.out}: {len(report['episodes'])} episodes, {n_rej} docks refused{sim}, "
-        f"{report['timing']['total']:.2f} s"
-    )
+    print(f"wrote {args.out}: {len(rep.episodes)} episodes, {n_rej} docks refused{sim}, {rep.timing['total']:.2f} s")
     return 0
 
 
@@ -286,14 +313,10 @@ def _augment_validated(source, cfg, task: str, args) -> dict:
 
 
 def cmd_plot(args) -> int:
+    from .report import parse_report
     from .viz.dock_map import plot_dock_map
 
-    try:
-        with open(args.report) as f:
-            report = json.load(f)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{args.report}: not a JSON report ({e.msg} at line {e.lineno})") from None
-    print(plot_dock_map(report, args.out))
+    print(plot_dock_map(parse_report(args.report), args.out))
     return 0
 
 

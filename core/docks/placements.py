@@ -22,7 +22,9 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from .. import frames
-from .feasibility import PLACEMENT, Infeasible
+from ..vocabulary import RefusalReason
+from . import defaults
+from .feasibility import Infeasible
 
 #: an object moved by nothing: how a placement names "stays"
 Placement = Mapping[str, tuple[float, float, float]]
@@ -35,15 +37,15 @@ class PlacementSpec:
     explicit: placements applied at every dock (one output each), or None. count: sampled placements
     per dock (0 with no explicit list: objects stay, one output per dock). xy_m: radius of the disc
     the sampled displacement lies in (m); yaw_deg: sampled turn within +-yaw_deg. budget: draws per
-    dock before giving up (default 10 x count). clearance_m: the gap a moved object keeps to other
-    objects and to what stands on the table.
+    dock before giving up (default ``DRAWS_PER_PLACEMENT`` x count). clearance_m: the gap a moved
+    object keeps to other objects and to what stands on the table. Defaults: :mod:`.defaults`.
     """
 
     count: int = 0
-    xy_m: float = 0.05
-    yaw_deg: float = 30.0
+    xy_m: float = defaults.PLACEMENT_XY_M
+    yaw_deg: float = defaults.PLACEMENT_YAW_DEG
     explicit: tuple[dict[str, tuple[float, float, float]], ...] | None = None
-    seed: int = 0
+    seed: int = defaults.SEED
     budget: int | None = None
     clearance_m: float = 0.005
 
@@ -83,7 +85,7 @@ class PlacementSpec:
             return len(self.explicit)
         if self.count == 0:
             return 1
-        return self.budget if self.budget is not None else 10 * self.count
+        return self.budget if self.budget is not None else defaults.DRAWS_PER_PLACEMENT * self.count
 
 
 def parse_placement(text: str) -> dict[str, tuple[float, float, float]]:
@@ -143,7 +145,7 @@ def object_motions(placement: Placement, names: list[str], centres: np.ndarray) 
     M = np.broadcast_to(np.eye(4), (len(names), 4, 4)).copy()
     for k, n in enumerate(names):
         if n in placement:
-            M[k] = frames.planar_motion_about(centres[k], placement[n])
+            M[k] = frames.planar_motion_about(centres[k], np.asarray(placement[n], dtype=np.float64))
     return M
 
 
@@ -184,7 +186,7 @@ def check_placement(
             outside = hull.find_simplex(obj[:, :2]) < 0
             if outside.any():
                 raise Infeasible(
-                    PLACEMENT,
+                    RefusalReason.PLACEMENT,
                     f"{names[k]} would leave the table area the source shows "
                     f"({int(outside.sum())} of {len(obj)} points outside)",
                 )
@@ -196,9 +198,13 @@ def check_placement(
         for other, q in others:
             d, _ = tree.query(q, distance_upper_bound=clearance + 1e-9)
             if np.isfinite(d).any():
-                raise Infeasible(PLACEMENT, f"{names[k]} would overlap {other} (closer than {clearance * 1000:.0f} mm)")
+                raise Infeasible(
+                    RefusalReason.PLACEMENT, f"{names[k]} would overlap {other} (closer than {clearance * 1000:.0f} mm)"
+                )
 
 
-def placement_report(placement: Placement) -> dict[str, list[float]]:
+def placement_report(placement: Placement) -> dict[str, tuple[float, float, float]]:
     """The report's ``placement`` entry: ``{name: [dx m, dy m, dyaw rad]}``."""
-    return {n: [round(float(v), 6) for v in d] for n, d in placement.items()}
+    return {
+        n: (round(float(dx), 6), round(float(dy), 6), round(float(dyaw), 6)) for n, (dx, dy, dyaw) in placement.items()
+    }
