@@ -20,13 +20,14 @@ import fpsample
 import numpy as np
 
 from .. import frames
-from ..docks.feasibility import project
 from ..parsing.objects import LABEL_ROBOT
 
 #: what each output episode's robot points came from (reported per output episode)
 RENDERED, LINKWISE, RIGID = "rendered", "linkwise", "rigid"
 #: metres; robot samples are never farther from the camera than this
 _DEPTH_SPAN = 16.0
+#: samples z-buffered at once (frames x samples per frame): small enough to stay in cache
+_CHUNK_SAMPLES = 250_000
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,18 @@ class SurfaceSamples:
 
     link: np.ndarray
     points: np.ndarray
+
+    @functools.cached_property
+    def points_t(self) -> np.ndarray:
+        """``(3, P) float32`` the points as columns, for one matrix product per link and frame."""
+        return np.ascontiguousarray(self.points.T, dtype=np.float32)
+
+    @functools.cached_property
+    def runs(self) -> list[tuple[int, tuple[int, int]]]:
+        """``(link, (start, stop))`` of each run of samples on one link."""
+        cut = np.flatnonzero(np.diff(self.link)) + 1
+        starts, stops = np.r_[0, cut], np.r_[cut, len(self.link)]
+        return [(int(self.link[a]), (int(a), int(b))) for a, b in zip(starts, stops, strict=True)]
 
 
 @functools.cache
@@ -60,22 +73,34 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
         link_T_geom = robot.pin_model.frames[go.parentFrame].placement.inverse() * go.placement
         pts.append(frames.transform_points(link_T_geom.homogeneous, p))
         links.append(np.full(n, link))
-    return SurfaceSamples(np.concatenate(links), np.concatenate(pts))
+    link = np.concatenate(links)
+    order = np.argsort(link, kind="stable")  # one run per link
+    return SurfaceSamples(link[order], np.concatenate(pts)[order])
 
 
-def _zbuffer(camera, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest of ``xyz`` ``(P, 3)`` world m per pixel: their indices ``(V,)`` and the depth image ``(H, W)``."""
+def _visible(camera, img: np.ndarray) -> np.ndarray:
+    """Z-buffer of many frames at once: img ``(F, 3, P) float32``, samples as ``K @ p_cam`` (pixel
+    coordinates times depth, depth last) of the dataset camera.
+
+    Returns the flat indices ``f * P + p`` of the nearest sample of every covered pixel, in frame
+    then pixel order. One ``minimum.at`` over a per-pixel key of quantised depth and sample index
+    (the nearest sample wins; equal depths go to the lower index) replaces a sort per frame.
+    """
+    F, _, P = img.shape
     W, H = int(camera.width), int(camera.height)
-    u, v, z = project(camera, xyz)
-    ok = np.nonzero((z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H))[0]
-    pix = v[ok] * W + u[ok]
-    # one float key per sample, pixel first then depth (clipped below the key's pixel step):
-    # a single argsort instead of a two-key lexsort
-    order = np.argsort(pix * _DEPTH_SPAN + np.minimum(z[ok], _DEPTH_SPAN * 0.999))
-    first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]]
-    depth = np.full(H * W, np.inf)
-    depth[pix[first]] = z[ok][first]
-    return ok[first], depth.reshape(H, W)
+    z = img[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / z
+        u = img[:, 0] * inv
+        v = img[:, 1] * inv
+    # the pixel is the rounded projection: u in [-0.5, W - 0.5) rounds into the image
+    ok = np.flatnonzero((z > 0) & (z < _DEPTH_SPAN) & (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5))
+    pix = (ok // P) * (H * W) + np.rint(v.ravel()[ok]).astype(np.int64) * W + np.rint(u.ravel()[ok]).astype(np.int64)
+    bits = max(int(F * P).bit_length(), 1)
+    key = (z.ravel()[ok] * np.float32(2 ** (62 - bits) / _DEPTH_SPAN)).astype(np.int64) << bits | ok
+    best = np.full(F * H * W, np.iinfo(np.int64).max)
+    np.minimum.at(best, pix, key)
+    return best[best != np.iinfo(np.int64).max] & ((1 << bits) - 1)
 
 
 def fps(xyz: np.ndarray, n: int) -> np.ndarray:
@@ -113,24 +138,30 @@ def render_robot_points(
     """
     samples = surface_samples(robot, spacing)
     links = robot.link_poses(np.asarray(joints, dtype=np.float64), dock)  # (T', L, 4, 4), one FK pass
-    by_link = [(k, samples.points[samples.link == k]) for k in np.unique(samples.link)]
+    # intrinsics times camera-from-link: one product per link gives pixel coordinates times depth
+    K = np.asarray(camera.intrinsic, dtype=np.float64)
+    img_T_link = (K @ frames.invert(np.asarray(camera.extrinsic, dtype=np.float64))[:3] @ links).astype(np.float32)
     low, high = (np.asarray(b, dtype=np.float64) for b in box)
     out_pc = point_cloud.copy()
     out_lab = labels.copy()
-    for t in range(len(point_cloud)):
-        slots = np.nonzero(labels[t] == LABEL_ROBOT)[0]
-        if not len(slots):
-            continue
-        world = np.concatenate([pts @ links[t, k, :3, :3].T + links[t, k, :3, 3] for k, pts in by_link])
-        seen, _ = _zbuffer(camera, world)
-        robot_xyz = world[seen]
-        robot_xyz = robot_xyz[np.all((robot_xyz >= low) & (robot_xyz <= high), axis=1)]
-        if not len(robot_xyz):
-            continue
-        pick = (
-            fps(robot_xyz, len(slots))
-            if len(robot_xyz) >= len(slots)
-            else np.resize(np.arange(len(robot_xyz)), len(slots))
-        )
-        out_pc[t, slots, :3] = robot_xyz[pick].astype(np.float32)
+    slots = [np.nonzero(labels[t] == LABEL_ROBOT)[0] for t in range(len(point_cloud))]
+    todo = np.array([t for t in range(len(point_cloud)) if len(slots[t])], dtype=np.int64)
+    P = len(samples.link)
+    for chunk in np.array_split(todo, -(-len(todo) * P // _CHUNK_SAMPLES)) if len(todo) else ():
+        img = np.empty((len(chunk), 3, P), dtype=np.float32)
+        for k, (a, b) in samples.runs:
+            T = img_T_link[chunk, k]
+            img[:, :, a:b] = T[:, :, :3] @ samples.points_t[:, a:b] + T[:, :, 3:]
+        seen = _visible(camera, img)
+        f, p = np.divmod(seen, P)
+        T = links[chunk[f], samples.link[p]]
+        world = np.einsum("mij,mj->mi", T[:, :3, :3], samples.points[p]) + T[:, :3, 3]
+        inside = np.all((world >= low) & (world <= high), axis=1)
+        f, world = f[inside], world[inside]
+        ends = np.searchsorted(f, np.arange(len(chunk) + 1))
+        for j, t in enumerate(chunk):
+            robot_xyz = world[ends[j] : ends[j + 1]]
+            if not len(robot_xyz):
+                continue
+            out_pc[t, slots[t], :3] = robot_xyz[fps(robot_xyz, len(slots[t]))].astype(np.float32)
     return out_pc, out_lab
