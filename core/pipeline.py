@@ -263,10 +263,13 @@ class EpisodeAugmenter:
                 dock=dock,
                 object_motion=motions,
                 moved_skills=frozenset(skill_motion),
+                defer_render=True,
             )
         checks = {}
         with self.timer("visibility"):
             checks[VISIBILITY] = self._visibility(syn, gen)
+        with self.timer("synthesize"):
+            syn.render()  # the rest of the frames, once the check passed
         placed = objT = None
         if self.cfg.placements.active:
             placed = dict(placement or {})
@@ -289,6 +292,7 @@ class EpisodeAugmenter:
         if camera is None:
             return "skipped: the source has no camera attribute"
         objs, masks = self.parsed.objects, self.parsed.masks
+        syn.render(max(seg["output"][0] - 1, 0) for seg in gen.segments if seg["kind"] == "skill")
         targets, src_occ, new_occ = [], [], []
         for seg in gen.segments:
             if seg["kind"] != "skill":

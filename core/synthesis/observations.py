@@ -25,7 +25,9 @@ on the result says which of rendered, linkwise or rigid an output used.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -48,6 +50,22 @@ class SyntheticEpisode:
     point_label: np.ndarray
     joint_pos: np.ndarray | None
     robot_points: str = RIGID
+    #: renders the robot's points of the given frames in place (rendered mode, until ``render``)
+    _render: Callable[[np.ndarray], None] | None = field(default=None, repr=False)
+    _unrendered: np.ndarray | None = field(default=None, repr=False)
+
+    def render(self, frames: Iterable[int] | None = None) -> None:
+        """Render the robot's points of ``frames`` (every frame left when None) that are not yet.
+
+        A frame's points do not depend on the others, so a check that needs a few frames can
+        refuse an output before the rest are paid for."""
+        if self._render is None or self._unrendered is None:
+            return
+        want = self._unrendered.copy() if frames is None else np.isin(np.arange(len(self._unrendered)), list(frames))
+        todo = np.flatnonzero(want & self._unrendered)
+        if len(todo):
+            self._render(todo)
+            self._unrendered[todo] = False
 
 
 def _linkwise_points(
@@ -122,6 +140,7 @@ def synthesize(
     dock=None,
     object_motion: np.ndarray | None = None,
     moved_skills: frozenset[int] = frozenset(),
+    defer_render: bool = False,
 ) -> SyntheticEpisode:
     """Build the new episode's observations and actions.
 
@@ -129,6 +148,7 @@ def synthesize(
     ``robot``, ``source_dock`` and ``dock`` are needed for link-wise editing only.
     object_motion: ``(K, 4, 4)`` world motion of each parsed object (a placement), or None when
     no object moves; moved_skills: source start frames of the skills whose poses it carried.
+    defer_render: in rendered mode, leave the robot's points to ``SyntheticEpisode.render``.
     """
     src = gen.source_frame
     fixed = np.zeros(len(src), dtype=bool)  # skill frames that repeat the source verbatim
@@ -171,11 +191,12 @@ def synthesize(
             pc[fk, nk, :3] = (
                 np.einsum("mij,mj->mi", Tk[:, :3, :3], pc[fk, nk, :3].astype(np.float64)) + Tk[:, :3, 3]
             ).astype(np.float32)
+    render = unrendered = None
     if mode == RENDERED:
         xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
-        pc, labels = render_robot_points(
-            robot, attrs.camera, joint_pos, dock, pc, labels, (xyz_src.min(axis=0), xyz_src.max(axis=0))
-        )
+        box = (xyz_src.min(axis=0), xyz_src.max(axis=0))
+        render = functools.partial(render_robot_points, robot, attrs.camera, joint_pos, dock, pc, labels, box)
+        unrendered = np.ones(len(pc), dtype=bool)
     state_src = episode.state[src]
     state = attrs.state.with_poses(state_src, new_ee, attrs.rotation)
     action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation)
@@ -188,4 +209,9 @@ def synthesize(
     elif not linkwise:  # no robot model given: the planned joints are the best estimate
         joint_pos = gen.joints
     joint_pos = None if joint_pos is None else joint_pos.astype(np.float32)
-    return SyntheticEpisode(pc, state.astype(np.float32), action.astype(np.float32), labels, joint_pos, mode)
+    syn = SyntheticEpisode(
+        pc, state.astype(np.float32), action.astype(np.float32), labels, joint_pos, mode, render, unrendered
+    )
+    if not defer_render:
+        syn.render()
+    return syn

@@ -26,6 +26,7 @@ from ..parsing.objects import LABEL_ROBOT
 RENDERED, LINKWISE, RIGID = "rendered", "linkwise", "rigid"
 #: metres; robot samples are never farther from the camera than this
 _DEPTH_SPAN = 16.0
+_EMPTY = np.iinfo(np.int64).max  # a pixel no sample drew
 #: samples z-buffered at once (frames x samples per frame): small enough to stay in cache
 _CHUNK_SAMPLES = 250_000
 
@@ -41,6 +42,16 @@ class SurfaceSamples:
     def points_t(self) -> np.ndarray:
         """``(3, P) float32`` the points as columns, for one matrix product per link and frame."""
         return np.ascontiguousarray(self.points.T, dtype=np.float32)
+
+    @functools.cached_property
+    def corners(self) -> np.ndarray:
+        """``(L, 8, 3)`` corners of each link's sample box in its own frame (``L`` = links sampled:
+        ``link.max() + 1``)."""
+        out = np.zeros((int(self.link.max()) + 1, 8, 3))
+        for k, (a, b) in self.runs:
+            lo, hi = self.points[a:b].min(axis=0), self.points[a:b].max(axis=0)
+            out[k] = [[(lo, hi)[i >> j & 1][j] for j in range(3)] for i in range(8)]
+        return out
 
     @functools.cached_property
     def runs(self) -> list[tuple[int, tuple[int, int]]]:
@@ -78,15 +89,14 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
     return SurfaceSamples(link[order], np.concatenate(pts)[order])
 
 
-def _visible(camera, img: np.ndarray) -> np.ndarray:
-    """Z-buffer of many frames at once: img ``(F, 3, P) float32``, samples as ``K @ p_cam`` (pixel
-    coordinates times depth, depth last) of the dataset camera.
+def _zbuffer(best: np.ndarray, camera, img: np.ndarray, frame: np.ndarray, first: int, bits: int) -> None:
+    """Draw samples into ``best`` ``(F * H * W,) int64``, the per-pixel minimum of a key of
+    quantised depth (high bits) and sample index (low ``bits``): the nearest sample wins a pixel.
 
-    Returns the flat indices ``f * P + p`` of the nearest sample of every covered pixel, in frame
-    then pixel order. One ``minimum.at`` over a per-pixel key of quantised depth and sample index
-    (the nearest sample wins; equal depths go to the lower index) replaces a sort per frame.
+    img ``(B, 3, n) float32``: the samples ``first .. first + n`` as ``K @ p_cam`` (pixel
+    coordinates times depth, depth last) in frames ``frame`` ``(B,)`` of the batch.
     """
-    F, _, P = img.shape
+    B, _, n = img.shape
     W, H = int(camera.width), int(camera.height)
     z = img[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -95,12 +105,34 @@ def _visible(camera, img: np.ndarray) -> np.ndarray:
         v = img[:, 1] * inv
     # the pixel is the rounded projection: u in [-0.5, W - 0.5) rounds into the image
     ok = np.flatnonzero((z > 0) & (z < _DEPTH_SPAN) & (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5))
-    pix = (ok // P) * (H * W) + np.rint(v.ravel()[ok]).astype(np.int64) * W + np.rint(u.ravel()[ok]).astype(np.int64)
-    bits = max(int(F * P).bit_length(), 1)
-    key = (z.ravel()[ok] * np.float32(2 ** (62 - bits) / _DEPTH_SPAN)).astype(np.int64) << bits | ok
-    best = np.full(F * H * W, np.iinfo(np.int64).max)
+    row, col = np.divmod(ok, n)
+    pix = frame[row] * (H * W) + np.rint(v.ravel()[ok]).astype(np.int64) * W + np.rint(u.ravel()[ok]).astype(np.int64)
+    key = (z.ravel()[ok] * np.float32(_depth_scale(bits))).astype(np.int64) << bits | (col + first)
     np.minimum.at(best, pix, key)
-    return best[best != np.iinfo(np.int64).max] & ((1 << bits) - 1)
+
+
+def _depth_scale(bits: int) -> float:
+    """Quantisation of depth (per metre) that leaves ``bits`` low bits of an int64 key free."""
+    return 2 ** (62 - bits) / _DEPTH_SPAN
+
+
+def _may_occlude(best: np.ndarray, camera, corners: np.ndarray, bits: int) -> bool:
+    """Whether a link outside the crop box could hide a sample already drawn into one frame's
+    ``best`` ``(H * W,)``: corners ``(8, 3)`` of its sample box as ``K @ p_cam``. It cannot when
+    every drawn pixel its projection covers is nearer than the nearest corner (depth is affine, so
+    no sample of the box is nearer than that)."""
+    z = corners[:, 2]
+    if np.any(z <= 0):
+        return True
+    W, H = int(camera.width), int(camera.height)
+    u, v = corners[:, 0] / z, corners[:, 1] / z
+    u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())), W - 1)
+    v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())), H - 1)
+    if u0 > u1 or v0 > v1:
+        return False
+    drawn = best.reshape(H, W)[v0 : v1 + 1, u0 : u1 + 1]
+    drawn = drawn[drawn != _EMPTY] >> bits
+    return bool(len(drawn)) and bool(drawn.max() >= int(z.min() * _depth_scale(bits)))
 
 
 def fps(xyz: np.ndarray, n: int) -> np.ndarray:
@@ -122,14 +154,16 @@ def render_robot_points(
     point_cloud: np.ndarray,
     labels: np.ndarray,
     box: tuple[np.ndarray, np.ndarray],
+    which: np.ndarray | None = None,
     spacing: float = 0.004,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Replace the robot's points by those the camera sees of the robot model at ``joints``.
+) -> None:
+    """Replace, in place, the robot's points by those the camera sees of the robot model at ``joints``.
 
     joints ``(T', dof)`` rad at ``dock`` ``(3,)``; point_cloud ``(T', N, C) float32`` world m (C 3
     or 6, rgb 0-255), labels ``(T', N) uint8`` (robot = 1), both after the scene and held objects
-    were placed for the new dock; box: ``(low (3,), high (3,))`` world m crop. Returns the new
-    ``(T', N, C) float32`` cloud and ``(T', N) uint8`` labels (robot points labelled 1).
+    were placed for the new dock; box: ``(low (3,), high (3,))`` world m crop; which: the output
+    frames to render (all when None; each frame is rendered on its own, so rendering some first
+    and the rest later gives the same points).
 
     Every other point keeps its index and value: the static scene and the objects stay as the source
     recorded them (the method's invariant, which skill frames are checked against). The robot's slots
@@ -142,18 +176,37 @@ def render_robot_points(
     K = np.asarray(camera.intrinsic, dtype=np.float64)
     img_T_link = (K @ frames.invert(np.asarray(camera.extrinsic, dtype=np.float64))[:3] @ links).astype(np.float32)
     low, high = (np.asarray(b, dtype=np.float64) for b in box)
-    out_pc = point_cloud.copy()
-    out_lab = labels.copy()
-    slots = [np.nonzero(labels[t] == LABEL_ROBOT)[0] for t in range(len(point_cloud))]
-    todo = np.array([t for t in range(len(point_cloud)) if len(slots[t])], dtype=np.int64)
-    P = len(samples.link)
+    # each link's sample box in the world (its corners' box) and in the image, per frame
+    corners = samples.corners  # (L, 8, 3)
+    sampled = links[:, : len(corners)]
+    world_corners = np.einsum("tlij,lcj->tlci", sampled[..., :3, :3], corners) + sampled[:, :, None, :3, 3]
+    touches = np.all(world_corners.max(axis=2) >= low, axis=2) & np.all(world_corners.min(axis=2) <= high, axis=2)
+    img_corners = (
+        np.einsum("tlij,lcj->tlci", img_T_link[:, : len(corners), :, :3], corners)
+        + img_T_link[:, : len(corners), None, :, 3]
+    )
+    slots = {t: np.nonzero(labels[t] == LABEL_ROBOT)[0] for t in (range(len(point_cloud)) if which is None else which)}
+    todo = np.array([t for t, s in slots.items() if len(s)], dtype=np.int64)
+    P, HW = len(samples.link), int(camera.width) * int(camera.height)
+    bits = P.bit_length()
     for chunk in np.array_split(todo, -(-len(todo) * P // _CHUNK_SAMPLES)) if len(todo) else ():
-        img = np.empty((len(chunk), 3, P), dtype=np.float32)
+        best = np.full(len(chunk) * HW, _EMPTY)
+        # links that reach into the crop box first; then those outside it that could hide them
         for k, (a, b) in samples.runs:
-            T = img_T_link[chunk, k]
-            img[:, :, a:b] = T[:, :, :3] @ samples.points_t[:, a:b] + T[:, :, 3:]
-        seen = _visible(camera, img)
-        f, p = np.divmod(seen, P)
+            rows = np.flatnonzero(touches[chunk, k])
+            _draw(best, camera, img_T_link[chunk[rows], k], samples.points_t[:, a:b], rows, a, bits)
+        for k, (a, b) in samples.runs:
+            rows = np.array(
+                [
+                    j
+                    for j, t in enumerate(chunk)
+                    if not touches[t, k] and _may_occlude(best[j * HW : (j + 1) * HW], camera, img_corners[t, k], bits)
+                ],
+                dtype=np.int64,
+            )
+            _draw(best, camera, img_T_link[chunk[rows], k], samples.points_t[:, a:b], rows, a, bits)
+        at = np.flatnonzero(best != _EMPTY)
+        f, p = at // HW, best[at] & ((1 << bits) - 1)
         T = links[chunk[f], samples.link[p]]
         world = np.einsum("mij,mj->mi", T[:, :3, :3], samples.points[p]) + T[:, :3, 3]
         inside = np.all((world >= low) & (world <= high), axis=1)
@@ -163,5 +216,11 @@ def render_robot_points(
             robot_xyz = world[ends[j] : ends[j + 1]]
             if not len(robot_xyz):
                 continue
-            out_pc[t, slots[t], :3] = robot_xyz[fps(robot_xyz, len(slots[t]))].astype(np.float32)
-    return out_pc, out_lab
+            point_cloud[t, slots[t], :3] = robot_xyz[fps(robot_xyz, len(slots[t]))].astype(np.float32)
+
+
+def _draw(best, camera, T: np.ndarray, points_t: np.ndarray, rows: np.ndarray, first: int, bits: int) -> None:
+    """Z-buffer one link's samples ``points_t`` ``(3, n)`` posed by ``T`` ``(B, 3, 4)`` (image from
+    link) into the batch rows ``rows`` ``(B,)``."""
+    if len(rows):
+        _zbuffer(best, camera, T[:, :, :3] @ points_t + T[:, :, 3:], rows, first, bits)
