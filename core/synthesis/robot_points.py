@@ -33,10 +33,23 @@ _CHUNK_SAMPLES = 250_000
 
 @dataclass(frozen=True)
 class SurfaceSamples:
-    """link ``(P,) int`` index into ``robot.link_names``; points ``(P, 3) float64`` m in that link's frame."""
+    """link ``(P,) int`` index into ``robot.link_names``; points ``(P, 3) float64`` m and normals
+    ``(P, 3)`` (unit, outward: the meshes wind their triangles consistently) in that link's frame."""
 
     link: np.ndarray
     points: np.ndarray
+    normals: np.ndarray
+
+    @functools.cached_property
+    def normals_t(self) -> np.ndarray:
+        """``(3, P) float32`` the normals as columns."""
+        return np.ascontiguousarray(self.normals.T, dtype=np.float32)
+
+    @functools.cached_property
+    def offsets(self) -> np.ndarray:
+        """``(P,) float32`` each sample's ``normal . point``: it faces a camera at ``c`` (link
+        frame) when ``normal . c`` is larger."""
+        return np.einsum("ij,ij->i", self.normals, self.points).astype(np.float32)
 
     @functools.cached_property
     def points_t(self) -> np.ndarray:
@@ -66,7 +79,7 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
     """Area-weighted samples of every link's visual mesh, about one per ``spacing`` m squared."""
     fid_to_link = {f: i for i, f in enumerate(robot.link_fids)}
     rng = np.random.default_rng(0)
-    links, pts = [], []
+    links, pts, normals = [], [], []
     for go in robot.visual_model.geometryObjects:
         link = fid_to_link.get(go.parentFrame)
         g = go.geometry
@@ -75,7 +88,8 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
         v = np.asarray(g.vertices(), dtype=np.float64) * np.asarray(go.meshScale)
         tri = np.array([[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))])
         a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
-        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        cross = np.cross(b - a, c - a)
+        area = 0.5 * np.linalg.norm(cross, axis=1)
         n = max(int(area.sum() / spacing**2), 1)
         k = rng.choice(len(tri), size=n, p=area / area.sum())
         r1, r2 = np.sqrt(rng.random(n))[:, None], rng.random(n)[:, None]
@@ -83,31 +97,38 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
         # a geometry's placement is relative to its parent joint; the link frame sits on that joint too
         link_T_geom = robot.pin_model.frames[go.parentFrame].placement.inverse() * go.placement
         pts.append(frames.transform_points(link_T_geom.homogeneous, p))
+        normals.append((cross[k] / (2 * area[k, None])) @ link_T_geom.rotation.T)
         links.append(np.full(n, link))
     link = np.concatenate(links)
     order = np.argsort(link, kind="stable")  # one run per link
-    return SurfaceSamples(link[order], np.concatenate(pts)[order])
+    return SurfaceSamples(link[order], np.concatenate(pts)[order], np.concatenate(normals)[order])
 
 
-def _zbuffer(best: np.ndarray, camera, img: np.ndarray, frame: np.ndarray, first: int, bits: int) -> None:
+def _zbuffer(
+    best: np.ndarray, camera, img: np.ndarray, front: np.ndarray, frame: np.ndarray, first: int, bits: int
+) -> None:
     """Draw samples into ``best`` ``(F * H * W,) int64``, the per-pixel minimum of a key of
     quantised depth (high bits) and sample index (low ``bits``): the nearest sample wins a pixel.
 
     img ``(B, 3, n) float32``: the samples ``first .. first + n`` as ``K @ p_cam`` (pixel
-    coordinates times depth, depth last) in frames ``frame`` ``(B,)`` of the batch.
+    coordinates times depth, depth last) in frames ``frame`` ``(B,)`` of the batch; front ``(B, n)
+    bool``: the samples whose surface faces the camera. The others are skipped: on a closed mesh a
+    surface turned away is always behind one facing the camera, and where sparse samples leave
+    a pixel of the front empty, a back sample would put a point a link's thickness too deep.
     """
     B, _, n = img.shape
     W, H = int(camera.width), int(camera.height)
     z = img[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / z
-        u = img[:, 0] * inv
-        v = img[:, 1] * inv
+    ok = np.flatnonzero(front & (z > 0) & (z < _DEPTH_SPAN))
+    z = z.ravel()[ok]
+    u = img[:, 0].ravel()[ok] / z
+    v = img[:, 1].ravel()[ok] / z
     # the pixel is the rounded projection: u in [-0.5, W - 0.5) rounds into the image
-    ok = np.flatnonzero((z > 0) & (z < _DEPTH_SPAN) & (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5))
+    keep = np.flatnonzero((u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5))
+    ok, z = ok[keep], z[keep]
     row, col = np.divmod(ok, n)
-    pix = frame[row] * (H * W) + np.rint(v.ravel()[ok]).astype(np.int64) * W + np.rint(u.ravel()[ok]).astype(np.int64)
-    key = (z.ravel()[ok] * np.float32(_depth_scale(bits))).astype(np.int64) << bits | (col + first)
+    pix = frame[row] * (H * W) + np.rint(v[keep]).astype(np.int64) * W + np.rint(u[keep]).astype(np.int64)
+    key = (z * np.float32(_depth_scale(bits))).astype(np.int64) << bits | (col + first)
     np.minimum.at(best, pix, key)
 
 
@@ -175,6 +196,9 @@ def render_robot_points(
     # intrinsics times camera-from-link: one product per link gives pixel coordinates times depth
     K = np.asarray(camera.intrinsic, dtype=np.float64)
     img_T_link = (K @ frames.invert(np.asarray(camera.extrinsic, dtype=np.float64))[:3] @ links).astype(np.float32)
+    # the camera's position in each link's frame, for the samples' facing
+    link_T_cam = frames.invert(links) @ np.asarray(camera.extrinsic, dtype=np.float64)
+    eye = link_T_cam[..., :3, 3].astype(np.float32)
     low, high = (np.asarray(b, dtype=np.float64) for b in box)
     # each link's sample box in the world (its corners' box) and in the image, per frame
     corners = samples.corners  # (L, 8, 3)
@@ -194,7 +218,7 @@ def render_robot_points(
         # links that reach into the crop box first; then those outside it that could hide them
         for k, (a, b) in samples.runs:
             rows = np.flatnonzero(touches[chunk, k])
-            _draw(best, camera, img_T_link[chunk[rows], k], samples.points_t[:, a:b], rows, a, bits)
+            _draw(best, camera, img_T_link[chunk[rows], k], eye[chunk[rows], k], samples, (a, b), rows, bits)
         for k, (a, b) in samples.runs:
             rows = np.array(
                 [
@@ -204,7 +228,7 @@ def render_robot_points(
                 ],
                 dtype=np.int64,
             )
-            _draw(best, camera, img_T_link[chunk[rows], k], samples.points_t[:, a:b], rows, a, bits)
+            _draw(best, camera, img_T_link[chunk[rows], k], eye[chunk[rows], k], samples, (a, b), rows, bits)
         at = np.flatnonzero(best != _EMPTY)
         f, p = at // HW, best[at] & ((1 << bits) - 1)
         T = links[chunk[f], samples.link[p]]
@@ -219,8 +243,11 @@ def render_robot_points(
             point_cloud[t, slots[t], :3] = robot_xyz[fps(robot_xyz, len(slots[t]))].astype(np.float32)
 
 
-def _draw(best, camera, T: np.ndarray, points_t: np.ndarray, rows: np.ndarray, first: int, bits: int) -> None:
-    """Z-buffer one link's samples ``points_t`` ``(3, n)`` posed by ``T`` ``(B, 3, 4)`` (image from
-    link) into the batch rows ``rows`` ``(B,)``."""
+def _draw(best, camera, T: np.ndarray, eye: np.ndarray, samples: SurfaceSamples, run, rows, bits: int) -> None:
+    """Z-buffer one link's samples (``run``: ``(start, stop)``) posed by ``T`` ``(B, 3, 4)`` (image
+    from link), seen from ``eye`` ``(B, 3)`` (the camera in the link's frame), into the batch rows
+    ``rows`` ``(B,)``."""
     if len(rows):
-        _zbuffer(best, camera, T[:, :, :3] @ points_t + T[:, :, 3:], rows, first, bits)
+        a, b = run
+        front = eye @ samples.normals_t[:, a:b] >= samples.offsets[a:b]
+        _zbuffer(best, camera, T[:, :, :3] @ samples.points_t[:, a:b] + T[:, :, 3:], front, rows, a, bits)
