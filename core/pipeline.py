@@ -140,6 +140,7 @@ class EpisodeAugmenter:
         timer.lap()
         with timer("read"):
             self.episode = source.episode(index)
+            self.crop = recorded_crop(source.path)
         with timer("parse"):
             self.parsed: ParsedEpisode = parse_episode(self.episode, source.attrs, cfg.parse)
             self.source_dock = np.asarray(self.episode.base_pose, dtype=np.float64)
@@ -263,6 +264,7 @@ class EpisodeAugmenter:
                 dock=dock,
                 object_motion=motions,
                 moved_skills=frozenset(skill_motion),
+                crop=self.crop,
                 defer_render=True,
             )
         checks = {}
@@ -375,6 +377,15 @@ class EpisodeAugmenter:
             if got >= spec.per_dock or (room is not None and got >= room):
                 break
         return got
+
+
+def recorded_crop(path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The workspace box ``(low (3,), high (3,))`` world m a simulator recording was cropped with,
+    or None when the dataset does not say (its episodes' points then bound the crop)."""
+    from .sim.record import sim_attrs  # the simulator itself is not imported
+
+    ws = (sim_attrs(path) or {}).get("workspace")
+    return None if ws is None else (np.asarray(ws["low"], dtype=np.float64), np.asarray(ws["high"], dtype=np.float64))
 
 
 def run_source_episode(

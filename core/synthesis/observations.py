@@ -140,6 +140,7 @@ def synthesize(
     dock=None,
     object_motion: np.ndarray | None = None,
     moved_skills: frozenset[int] = frozenset(),
+    crop: tuple[np.ndarray, np.ndarray] | None = None,
     defer_render: bool = False,
 ) -> SyntheticEpisode:
     """Build the new episode's observations and actions.
@@ -148,7 +149,10 @@ def synthesize(
     ``robot``, ``source_dock`` and ``dock`` are needed for link-wise editing only.
     object_motion: ``(K, 4, 4)`` world motion of each parsed object (a placement), or None when
     no object moves; moved_skills: source start frames of the skills whose poses it carried.
-    defer_render: in rendered mode, leave the robot's points to ``SyntheticEpisode.render``.
+    crop: the source's crop box ``(low (3,), high (3,))`` world m for rendered robot points (None:
+    the box of the source episode's points, which can be smaller: a new dock may show the arm
+    where the source never had it); defer_render: in rendered mode, leave the robot's points to
+    ``SyntheticEpisode.render``.
     """
     src = gen.source_frame
     fixed = np.zeros(len(src), dtype=bool)  # skill frames that repeat the source verbatim
@@ -194,7 +198,7 @@ def synthesize(
     render = unrendered = None
     if mode == RENDERED:
         xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
-        box = (xyz_src.min(axis=0), xyz_src.max(axis=0))
+        box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))
         render = functools.partial(render_robot_points, robot, attrs.camera, joint_pos, dock, pc, labels, box)
         unrendered = np.ones(len(pc), dtype=bool)
     state_src = episode.state[src]
