@@ -4,18 +4,31 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 pytest.importorskip("mani_skill")
 
+from dockanywhere.core import frames  # noqa: E402
 from dockanywhere.core.dataset import DatasetWriter, copy_dataset, open_dataset  # noqa: E402
+from dockanywhere.core.docks.feasibility import project  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
+from dockanywhere.core.parsing.objects import LABEL_ROBOT  # noqa: E402
+from dockanywhere.core.pipeline import AugmentConfig, augment, robot_config_from_attrs  # noqa: E402
+from dockanywhere.core.robot.model import RobotModel  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
-from dockanywhere.core.synthesis.robot_points import LINKWISE, RENDERED, RIGID  # noqa: E402
+from dockanywhere.core.synthesis.robot_points import (  # noqa: E402
+    LINKWISE,
+    RENDERED,
+    RIGID,
+    fps,
+    render_robot_points,
+    surface_samples,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 TASK = "PickCube-v1"
@@ -63,3 +76,50 @@ def test_rendered_robot_points_match_the_simulators_render(sources, ref_env, tmp
     # the link-wise edit keeps the source's pixels (accurate points) but misses the surfaces the new
     # dock brings into view, which the symmetric Chamfer counts; the rigid edit misplaces the arm
     assert rendered["chamfer_mm"] < 0.8 * linkwise["chamfer_mm"] < 0.8 * figures[RIGID]["chamfer_mm"], figures
+
+
+def _plain_render(robot, camera, joints, dock, slots: int, box) -> list[np.ndarray]:
+    """Per frame, the visible cropped robot surface by the plainest z-buffer: every front-facing
+    sample projected in float64, nearest per pixel by a two-key sort, FPS to ``slots``."""
+    samples = surface_samples(robot)
+    links = robot.link_poses(joints, dock)
+    eye = frames.invert(links) @ np.asarray(camera.extrinsic)
+    out = []
+    for t in range(len(joints)):
+        T, c = links[t, samples.link], eye[t, samples.link, :3, 3]
+        world = np.einsum("pij,pj->pi", T[:, :3, :3], samples.points) + T[:, :3, 3]
+        front = np.einsum("pi,pi->p", samples.normals, c - samples.points) >= 0
+        u, v, z = project(camera, world)
+        ok = np.flatnonzero(front & (z > 0) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height))
+        pix = v[ok] * camera.width + u[ok]
+        order = np.lexsort((z[ok], pix))
+        first = ok[order[np.r_[True, pix[order][1:] != pix[order][:-1]]]]
+        xyz = world[first]
+        xyz = xyz[np.all((xyz >= box[0]) & (xyz <= box[1]), axis=1)]
+        out.append(xyz[fps(xyz, slots)])
+    return out
+
+
+def test_rendering_culls_only_what_cannot_be_seen(sources):
+    """The renderer's shortcuts (links outside the crop that cannot hide it skipped, a batched
+    float32 z-buffer, frames rendered in any order) give the plain render's points."""
+    src = sources[RENDERED]
+    robot = RobotModel.from_config(robot_config_from_attrs(src.attrs))
+    ep = src.episode(0)
+    dock = np.asarray(ep.base_pose) + [0.08, -0.1, 0.3]  # a new dock brings other links into view
+    joints = ep.joint_pos[::6].astype(np.float64)
+    n = 400
+    pc = np.zeros((len(joints), n, 3), dtype=np.float32)
+    labels = np.full((len(joints), n), LABEL_ROBOT, dtype=np.uint8)
+    box = (np.array([-0.45, -0.5, 0.005]), np.array([0.45, 0.5, 0.8]))
+    want = _plain_render(robot, src.attrs.camera, joints, dock, n, box)
+    got = pc.copy()
+    render_robot_points(robot, src.attrs.camera, joints, dock, got, labels, box)
+    for t, (a, b) in enumerate(zip(want, got, strict=True)):
+        # float32 projection can move a sample lying on a pixel's edge; FPS then picks other points
+        gap = 0.5 * (cKDTree(a).query(b)[0].mean() + cKDTree(b).query(a)[0].mean())
+        assert gap < 2e-4, (t, gap)
+    late = pc.copy()
+    render_robot_points(robot, src.attrs.camera, joints, dock, late, labels, box, which=np.array([3, 1]))
+    render_robot_points(robot, src.attrs.camera, joints, dock, late, labels, box, which=np.array([0, 2, 4]))
+    np.testing.assert_array_equal(late[:5], got[:5])
