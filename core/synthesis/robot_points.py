@@ -2,13 +2,19 @@
 the output joints.
 
 Per output frame: every link's visual mesh (URDF, through pinocchio/coal) is sampled densely
-once (``spacing`` m, area-weighted, cached per robot), posed by forward kinematics of the output
-joints (all frames in one FK pass), projected with the dataset camera (``core.docks.feasibility
-.project``, OpenCV pinhole) and z-buffered: the nearest sample per pixel is a visible robot
-point. Those points, cropped with the source's workspace (the box of the source episode's
-points), fill the slots of the source's robot points (farthest-point sampled to their count with
-fpsample, the sampler the recorder uses); every scene and object point keeps its index and value,
-since the method keeps the static scene and the objects as recorded.
+once (``spacing`` m, area-weighted, with the triangles' outward normals, cached per robot), posed
+by forward kinematics of the output joints (all frames in one FK pass), projected with the
+dataset camera (OpenCV pinhole, the rounding of ``core.docks.feasibility.project``) and
+z-buffered: the nearest sample per pixel is a visible robot point. Those points, cropped with
+the source's workspace (the recorded box, else the box of the source episode's points), fill the
+slots of the source's robot points (farthest-point sampled to their count with fpsample, the
+sampler the recorder uses); every scene and object point keeps its index and value, since the
+method keeps the static scene and the objects as recorded.
+
+What the z-buffer skips, none of which can change a visible point: samples whose surface faces
+away from the camera (the meshes are closed), and links wholly outside the crop box unless their
+image box overlaps a drawn pixel farther than their nearest corner (they could hide it). Frames
+are z-buffered in batches, one ``minimum.at`` over a key of depth and sample index.
 """
 
 from __future__ import annotations
