@@ -66,6 +66,8 @@ class SyntheticEpisode:
         if len(todo):
             self._render(todo)
             self._unrendered[todo] = False
+        if not self._unrendered.any():  # done: drop the robot model, the episode may be pickled
+            self._render = self._unrendered = None
 
 
 def _linkwise_points(
