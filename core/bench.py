@@ -16,6 +16,7 @@ import numpy as np
 
 from .dataset import BackgroundWriter, DatasetWriter, SourceDataset
 from .pipeline import AugmentConfig, augment
+from .vocabulary import RefusalReason
 
 
 def _copy_time(source: SourceDataset, out: Path, episodes: list[int]) -> float:
@@ -40,7 +41,8 @@ def _per_output(report: dict) -> tuple[list[float], dict[str, list[float]]]:
     for ep in report["episodes"]:
         outputs.setdefault(ep["source_episode"], []).append(ep)
     close_ms = report["timing"].get("close", 0.0) * 1000 / max(len(report["episodes"]), 1)
-    totals, stages = [], {}
+    totals: list[float] = []
+    stages: dict[str, list[float]] = {}
     for src in report["source_episodes"]:
         eps = outputs.get(src["episode"], [])
         if not eps:
@@ -62,7 +64,10 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3, worker
     """Run augmentation and the copy ``repeat`` times; return medians (milliseconds)."""
     if repeat < 1:
         raise ValueError(f"repeat must be >= 1, got {repeat}")
-    totals, copies, stages, rejected, accepted = [], [], {}, 0, 0
+    totals: list[float] = []
+    copies: list[float] = []
+    stages: dict[str, list[float]] = {}
+    rejected = accepted = 0
     episodes = list(cfg.episodes) if cfg.episodes is not None else list(range(source.num_episodes))
     with tempfile.TemporaryDirectory(prefix="dockanywhere-bench-") as tmp:
         for r in range(repeat):
@@ -72,7 +77,7 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3, worker
             for k, v in s.items():
                 stages.setdefault(k, []).extend(v)
             accepted += len(report["episodes"])
-            rejected += sum(1 for x in report["rejected"] if x["reason"] != "budget")
+            rejected += sum(1 for x in report["rejected"] if x["reason"] != RefusalReason.BUDGET)
             copies.append(_copy_time(source, Path(tmp) / f"copy{r}.zarr", episodes))
     ms = np.asarray(totals)
     copy_ms = np.asarray(copies) * 1000

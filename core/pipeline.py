@@ -147,6 +147,7 @@ class EpisodeAugmenter:
         timer.lap()
         with timer("read"):
             self.episode = source.episode(index)
+            self.crop = recorded_crop(source.path)
         with timer("parse"):
             self.parsed: ParsedEpisode = parse_episode(self.episode, source.attrs, cfg.parse)
             self.source_dock = np.asarray(self.episode.base_pose, dtype=np.float64)
@@ -270,10 +271,14 @@ class EpisodeAugmenter:
                 dock=dock,
                 object_motion=motions,
                 moved_skills=frozenset(skill_motion),
+                crop=self.crop,
+                defer_render=True,
             )
         checks = {}
         with self.timer("visibility"):
             checks[RefusalReason.VISIBILITY] = self._visibility(syn, gen)
+        with self.timer("synthesize"):
+            syn.render()  # the rest of the frames, once the check passed
         placed = objT = None
         if self.cfg.placements.active:
             placed = dict(placement or {})
@@ -296,6 +301,7 @@ class EpisodeAugmenter:
         if camera is None:
             return NO_CAMERA
         objs, masks = self.parsed.objects, self.parsed.masks
+        syn.render(max(seg["output"][0] - 1, 0) for seg in gen.segments if seg["kind"] == "skill")
         targets, src_occ, new_occ = [], [], []
         for seg in gen.segments:
             if seg["kind"] != SegmentKind.SKILL:
@@ -384,6 +390,15 @@ class EpisodeAugmenter:
 
 
 Result = Accepted | Refusal
+
+
+def recorded_crop(path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The workspace box ``(low (3,), high (3,))`` world m a simulator recording was cropped with,
+    or None when the dataset does not say (its episodes' points then bound the crop)."""
+    from .sim.record import sim_attrs  # the simulator itself is not imported
+
+    ws = (sim_attrs(path) or {}).get("workspace")
+    return None if ws is None else (np.asarray(ws["low"], dtype=np.float64), np.asarray(ws["high"], dtype=np.float64))
 
 
 def run_source_episode(

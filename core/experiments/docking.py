@@ -23,6 +23,7 @@ Outputs in ``out``: ``results.json`` (protocol + rows), ``results.md`` and ``suc
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -312,7 +313,7 @@ def run_experiment(exp: DockingExperiment, out: str | Path, progress: bool = Tru
                     cases=cases,
                     success=exp.success,
                     max_steps=exp.eval_max_steps,
-                    on_episode=lambda done, total, bar=bar: bar.update(done - bar.n),
+                    on_episode=functools.partial(_advance, bar),
                 )
             ok = table["overall"]["success"]
             rows.append(
@@ -348,6 +349,10 @@ def run_experiment(exp: DockingExperiment, out: str | Path, progress: bool = Tru
     }
     write_results(results, out)
     return results
+
+
+def _advance(bar, done: int, total: int) -> None:
+    bar.update(done - bar.n)
 
 
 def _augment_summary(report: dict) -> dict:

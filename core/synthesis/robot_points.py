@@ -2,13 +2,19 @@
 the output joints.
 
 Per output frame: every link's visual mesh (URDF, through pinocchio/coal) is sampled densely
-once (``spacing`` m, area-weighted, cached per robot), posed by forward kinematics of the output
-joints (all frames in one FK pass), projected with the dataset camera (``core.docks.feasibility
-.project``, OpenCV pinhole) and z-buffered: the nearest sample per pixel is a visible robot
-point. Those points, cropped with the source's workspace (the box of the source episode's
-points), fill the slots of the source's robot points (farthest-point sampled to their count with
-fpsample, the sampler the recorder uses); every scene and object point keeps its index and value,
-since the method keeps the static scene and the objects as recorded.
+once (``spacing`` m, area-weighted, with the triangles' outward normals, cached per robot), posed
+by forward kinematics of the output joints (all frames in one FK pass), projected with the
+dataset camera (OpenCV pinhole, the rounding of ``core.docks.feasibility.project``) and
+z-buffered: the nearest sample per pixel is a visible robot point. Those points, cropped with
+the source's workspace (the recorded box, else the box of the source episode's points), fill the
+slots of the source's robot points (farthest-point sampled to their count with fpsample, the
+sampler the recorder uses); every scene and object point keeps its index and value, since the
+method keeps the static scene and the objects as recorded.
+
+What the z-buffer skips, none of which can change a visible point: samples whose surface faces
+away from the camera (the meshes are closed), and links wholly outside the crop box unless their
+image box overlaps a drawn pixel farther than their nearest corner (they could hide it). Frames
+are z-buffered in batches, one ``minimum.at`` over a key of depth and sample index.
 """
 
 from __future__ import annotations
@@ -20,21 +26,58 @@ import fpsample
 import numpy as np
 
 from .. import frames
-from ..docks.feasibility import project
 from ..parsing.objects import LABEL_ROBOT
 
 #: what each output episode's robot points came from (reported per output episode)
 RENDERED, LINKWISE, RIGID = "rendered", "linkwise", "rigid"
 #: metres; robot samples are never farther from the camera than this
 _DEPTH_SPAN = 16.0
+_EMPTY = np.iinfo(np.int64).max  # a pixel no sample drew
+#: samples z-buffered at once (frames x samples per frame): small enough to stay in cache
+_CHUNK_SAMPLES = 250_000
 
 
 @dataclass(frozen=True)
 class SurfaceSamples:
-    """link ``(P,) int`` index into ``robot.link_names``; points ``(P, 3) float64`` m in that link's frame."""
+    """link ``(P,) int`` index into ``robot.link_names``; points ``(P, 3) float64`` m and normals
+    ``(P, 3)`` (unit, outward: the meshes wind their triangles consistently) in that link's frame."""
 
     link: np.ndarray
     points: np.ndarray
+    normals: np.ndarray
+
+    @functools.cached_property
+    def normals_t(self) -> np.ndarray:
+        """``(3, P) float32`` the normals as columns."""
+        return np.ascontiguousarray(self.normals.T, dtype=np.float32)
+
+    @functools.cached_property
+    def offsets(self) -> np.ndarray:
+        """``(P,) float32`` each sample's ``normal . point``: it faces a camera at ``c`` (link
+        frame) when ``normal . c`` is larger."""
+        return np.einsum("ij,ij->i", self.normals, self.points).astype(np.float32)
+
+    @functools.cached_property
+    def points_t(self) -> np.ndarray:
+        """``(3, P) float32`` the points as columns, for one matrix product per link and frame."""
+        return np.ascontiguousarray(self.points.T, dtype=np.float32)
+
+    @functools.cached_property
+    def corners(self) -> np.ndarray:
+        """``(L, 8, 3)`` corners of each link's sample box in its own frame (``L`` = links sampled:
+        ``link.max() + 1``)."""
+        out = np.zeros((int(self.link.max()) + 1, 8, 3))
+        for k, (a, b) in self.runs:
+            lo, hi = self.points[a:b].min(axis=0), self.points[a:b].max(axis=0)
+            out[k] = [[(lo, hi)[i >> j & 1][j] for j in range(3)] for i in range(8)]
+        return out
+
+    @functools.cached_property
+    def runs(self) -> list[tuple[int, tuple[int, int]]]:
+        """``(link, (start, stop))`` of each run of samples on one link."""
+        cut = np.flatnonzero(np.diff(self.link)) + 1
+        starts, stops = np.r_[0, cut], np.r_[cut, len(self.link)]
+        return [(int(self.link[a]), (int(a), int(b))) for a, b in zip(starts, stops, strict=True)]
 
 
 @functools.cache
@@ -42,7 +85,7 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
     """Area-weighted samples of every link's visual mesh, about one per ``spacing`` m squared."""
     fid_to_link = {f: i for i, f in enumerate(robot.link_fids)}
     rng = np.random.default_rng(0)
-    links, pts = [], []
+    links, pts, normals = [], [], []
     for go in robot.visual_model.geometryObjects:
         link = fid_to_link.get(go.parentFrame)
         g = go.geometry
@@ -51,7 +94,8 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
         v = np.asarray(g.vertices(), dtype=np.float64) * np.asarray(go.meshScale)
         tri = np.array([[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))])
         a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
-        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        cross = np.cross(b - a, c - a)
+        area = 0.5 * np.linalg.norm(cross, axis=1)
         n = max(int(area.sum() / spacing**2), 1)
         k = rng.choice(len(tri), size=n, p=area / area.sum())
         r1, r2 = np.sqrt(rng.random(n))[:, None], rng.random(n)[:, None]
@@ -59,23 +103,63 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
         # a geometry's placement is relative to its parent joint; the link frame sits on that joint too
         link_T_geom = robot.pin_model.frames[go.parentFrame].placement.inverse() * go.placement
         pts.append(frames.transform_points(link_T_geom.homogeneous, p))
+        normals.append((cross[k] / (2 * area[k, None])) @ link_T_geom.rotation.T)
         links.append(np.full(n, link))
-    return SurfaceSamples(np.concatenate(links), np.concatenate(pts))
+    link_ids = np.concatenate(links)
+    order = np.argsort(link_ids, kind="stable")  # one run per link
+    return SurfaceSamples(link_ids[order], np.concatenate(pts)[order], np.concatenate(normals)[order])
 
 
-def _zbuffer(camera, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest of ``xyz`` ``(P, 3)`` world m per pixel: their indices ``(V,)`` and the depth image ``(H, W)``."""
+def _zbuffer(
+    best: np.ndarray, camera, img: np.ndarray, front: np.ndarray, frame: np.ndarray, first: int, bits: int
+) -> None:
+    """Draw samples into ``best`` ``(F * H * W,) int64``, the per-pixel minimum of a key of
+    quantised depth (high bits) and sample index (low ``bits``): the nearest sample wins a pixel.
+
+    img ``(B, 3, n) float32``: the samples ``first .. first + n`` as ``K @ p_cam`` (pixel
+    coordinates times depth, depth last) in frames ``frame`` ``(B,)`` of the batch; front ``(B, n)
+    bool``: the samples whose surface faces the camera. The others are skipped: on a closed mesh a
+    surface turned away is always behind one facing the camera, and where sparse samples leave
+    a pixel of the front empty, a back sample would put a point a link's thickness too deep.
+    """
+    B, _, n = img.shape
     W, H = int(camera.width), int(camera.height)
-    u, v, z = project(camera, xyz)
-    ok = np.nonzero((z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H))[0]
-    pix = v[ok] * W + u[ok]
-    # one float key per sample, pixel first then depth (clipped below the key's pixel step):
-    # a single argsort instead of a two-key lexsort
-    order = np.argsort(pix * _DEPTH_SPAN + np.minimum(z[ok], _DEPTH_SPAN * 0.999))
-    first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]]
-    depth = np.full(H * W, np.inf)
-    depth[pix[first]] = z[ok][first]
-    return ok[first], depth.reshape(H, W)
+    z = img[:, 2]
+    ok = np.flatnonzero(front & (z > 0) & (z < _DEPTH_SPAN))
+    z = z.ravel()[ok]
+    u = img[:, 0].ravel()[ok] / z
+    v = img[:, 1].ravel()[ok] / z
+    # the pixel is the rounded projection: u in [-0.5, W - 0.5) rounds into the image
+    keep = np.flatnonzero((u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5))
+    ok, z = ok[keep], z[keep]
+    row, col = np.divmod(ok, n)
+    pix = frame[row] * (H * W) + np.rint(v[keep]).astype(np.int64) * W + np.rint(u[keep]).astype(np.int64)
+    key = (z * np.float32(_depth_scale(bits))).astype(np.int64) << bits | (col + first)
+    np.minimum.at(best, pix, key)
+
+
+def _depth_scale(bits: int) -> float:
+    """Quantisation of depth (per metre) that leaves ``bits`` low bits of an int64 key free."""
+    return 2 ** (62 - bits) / _DEPTH_SPAN
+
+
+def _may_occlude(best: np.ndarray, camera, corners: np.ndarray, bits: int) -> bool:
+    """Whether a link outside the crop box could hide a sample already drawn into one frame's
+    ``best`` ``(H * W,)``: corners ``(8, 3)`` of its sample box as ``K @ p_cam``. It cannot when
+    every drawn pixel its projection covers is nearer than the nearest corner (depth is affine, so
+    no sample of the box is nearer than that)."""
+    z = corners[:, 2]
+    if np.any(z <= 0):
+        return True
+    W, H = int(camera.width), int(camera.height)
+    u, v = corners[:, 0] / z, corners[:, 1] / z
+    u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())), W - 1)
+    v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())), H - 1)
+    if u0 > u1 or v0 > v1:
+        return False
+    drawn = best.reshape(H, W)[v0 : v1 + 1, u0 : u1 + 1]
+    drawn = drawn[drawn != _EMPTY] >> bits
+    return bool(len(drawn)) and bool(drawn.max() >= int(z.min() * _depth_scale(bits)))
 
 
 def fps(xyz: np.ndarray, n: int) -> np.ndarray:
@@ -97,14 +181,16 @@ def render_robot_points(
     point_cloud: np.ndarray,
     labels: np.ndarray,
     box: tuple[np.ndarray, np.ndarray],
+    which: np.ndarray | None = None,
     spacing: float = 0.004,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Replace the robot's points by those the camera sees of the robot model at ``joints``.
+) -> None:
+    """Replace, in place, the robot's points by those the camera sees of the robot model at ``joints``.
 
     joints ``(T', dof)`` rad at ``dock`` ``(3,)``; point_cloud ``(T', N, C) float32`` world m (C 3
     or 6, rgb 0-255), labels ``(T', N) uint8`` (robot = 1), both after the scene and held objects
-    were placed for the new dock; box: ``(low (3,), high (3,))`` world m crop. Returns the new
-    ``(T', N, C) float32`` cloud and ``(T', N) uint8`` labels (robot points labelled 1).
+    were placed for the new dock; box: ``(low (3,), high (3,))`` world m crop; which: the output
+    frames to render (all when None; each frame is rendered on its own, so rendering some first
+    and the rest later gives the same points).
 
     Every other point keeps its index and value: the static scene and the objects stay as the source
     recorded them (the method's invariant, which skill frames are checked against). The robot's slots
@@ -113,24 +199,61 @@ def render_robot_points(
     """
     samples = surface_samples(robot, spacing)
     links = robot.link_poses(np.asarray(joints, dtype=np.float64), dock)  # (T', L, 4, 4), one FK pass
-    by_link = [(k, samples.points[samples.link == k]) for k in np.unique(samples.link)]
+    # intrinsics times camera-from-link: one product per link gives pixel coordinates times depth
+    K = np.asarray(camera.intrinsic, dtype=np.float64)
+    img_T_link = (K @ frames.invert(np.asarray(camera.extrinsic, dtype=np.float64))[:3] @ links).astype(np.float32)
+    # the camera's position in each link's frame, for the samples' facing
+    link_T_cam = frames.invert(links) @ np.asarray(camera.extrinsic, dtype=np.float64)
+    eye = link_T_cam[..., :3, 3].astype(np.float32)
     low, high = (np.asarray(b, dtype=np.float64) for b in box)
-    out_pc = point_cloud.copy()
-    out_lab = labels.copy()
-    for t in range(len(point_cloud)):
-        slots = np.nonzero(labels[t] == LABEL_ROBOT)[0]
-        if not len(slots):
-            continue
-        world = np.concatenate([pts @ links[t, k, :3, :3].T + links[t, k, :3, 3] for k, pts in by_link])
-        seen, _ = _zbuffer(camera, world)
-        robot_xyz = world[seen]
-        robot_xyz = robot_xyz[np.all((robot_xyz >= low) & (robot_xyz <= high), axis=1)]
-        if not len(robot_xyz):
-            continue
-        pick = (
-            fps(robot_xyz, len(slots))
-            if len(robot_xyz) >= len(slots)
-            else np.resize(np.arange(len(robot_xyz)), len(slots))
-        )
-        out_pc[t, slots, :3] = robot_xyz[pick].astype(np.float32)
-    return out_pc, out_lab
+    # each link's sample box in the world (its corners' box) and in the image, per frame
+    corners = samples.corners  # (L, 8, 3)
+    sampled = links[:, : len(corners)]
+    world_corners = np.einsum("tlij,lcj->tlci", sampled[..., :3, :3], corners) + sampled[:, :, None, :3, 3]
+    touches = np.all(world_corners.max(axis=2) >= low, axis=2) & np.all(world_corners.min(axis=2) <= high, axis=2)
+    img_corners = (
+        np.einsum("tlij,lcj->tlci", img_T_link[:, : len(corners), :, :3], corners)
+        + img_T_link[:, : len(corners), None, :, 3]
+    )
+    slots = {t: np.nonzero(labels[t] == LABEL_ROBOT)[0] for t in (range(len(point_cloud)) if which is None else which)}
+    todo = np.array([t for t, s in slots.items() if len(s)], dtype=np.int64)
+    P, HW = len(samples.link), int(camera.width) * int(camera.height)
+    bits = P.bit_length()
+    for chunk in np.array_split(todo, -(-len(todo) * P // _CHUNK_SAMPLES)) if len(todo) else ():
+        best = np.full(len(chunk) * HW, _EMPTY)
+        # links that reach into the crop box first; then those outside it that could hide them
+        for k, (a, b) in samples.runs:
+            rows = np.flatnonzero(touches[chunk, k])
+            _draw(best, camera, img_T_link[chunk[rows], k], eye[chunk[rows], k], samples, (a, b), rows, bits)
+        for k, (a, b) in samples.runs:
+            rows = np.array(
+                [
+                    j
+                    for j, t in enumerate(chunk)
+                    if not touches[t, k] and _may_occlude(best[j * HW : (j + 1) * HW], camera, img_corners[t, k], bits)
+                ],
+                dtype=np.int64,
+            )
+            _draw(best, camera, img_T_link[chunk[rows], k], eye[chunk[rows], k], samples, (a, b), rows, bits)
+        at = np.flatnonzero(best != _EMPTY)
+        f, p = at // HW, best[at] & ((1 << bits) - 1)
+        T = links[chunk[f], samples.link[p]]
+        world = np.einsum("mij,mj->mi", T[:, :3, :3], samples.points[p]) + T[:, :3, 3]
+        inside = np.all((world >= low) & (world <= high), axis=1)
+        f, world = f[inside], world[inside]
+        ends = np.searchsorted(f, np.arange(len(chunk) + 1))
+        for j, t in enumerate(chunk):
+            robot_xyz = world[ends[j] : ends[j + 1]]
+            if not len(robot_xyz):
+                continue
+            point_cloud[t, slots[t], :3] = robot_xyz[fps(robot_xyz, len(slots[t]))].astype(np.float32)
+
+
+def _draw(best, camera, T: np.ndarray, eye: np.ndarray, samples: SurfaceSamples, run, rows, bits: int) -> None:
+    """Z-buffer one link's samples (``run``: ``(start, stop)``) posed by ``T`` ``(B, 3, 4)`` (image
+    from link), seen from ``eye`` ``(B, 3)`` (the camera in the link's frame), into the batch rows
+    ``rows`` ``(B,)``."""
+    if len(rows):
+        a, b = run
+        front = eye @ samples.normals_t[:, a:b] >= samples.offsets[a:b]
+        _zbuffer(best, camera, T[:, :, :3] @ samples.points_t[:, a:b] + T[:, :, 3:], front, rows, a, bits)
