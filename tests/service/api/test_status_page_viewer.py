@@ -7,7 +7,6 @@ import io
 
 import numpy as np
 from conftest import MUG, TOKEN, upload, wait_job, wait_until, zip_dataset
-from test_status_page import _browser
 
 VIEWERS_WRITTEN = 3  # the viewer_episodes setting's default
 
@@ -65,14 +64,14 @@ def test_viewers_are_written_listed_and_made_on_demand(tmp_path, local_stack):
         assert c.get(f"/v1/jobs/{job['id']}/artifacts/viewer/notes.html").status_code == 404
 
 
-def test_status_page_opens_a_viewer_and_its_slider_moves(tmp_path, local_stack):
+def test_status_page_opens_a_viewer_and_its_slider_moves(tmp_path, local_stack, chromium):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.support.ui import WebDriverWait
 
     with local_stack.client() as c:
         job = _augment(c, tmp_path)
         assert job["state"] == "succeeded", (job, local_stack.log_tail())
-    driver = _browser(tmp_path)
+    driver = chromium(window=(1280, 1100))
     try:
         driver.get(f"{local_stack.url}/#token={TOKEN}&job={job['id']}")
         wait = WebDriverWait(driver, 60, poll_frequency=0.2)
@@ -116,5 +115,3 @@ def test_status_page_opens_a_viewer_and_its_slider_moves(tmp_path, local_stack):
     except Exception:
         driver.save_screenshot(str(tmp_path / "viewer-timeout.png"))
         raise
-    finally:
-        driver.quit()
