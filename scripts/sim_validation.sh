@@ -24,9 +24,12 @@ for expert in $EXPERTS; do
   [ -f "$d/replay_source.json" ] || .venv/bin/dockanywhere sim replay "$d/source.zarr" --task "$task" \
       --report "$d/replay_source.json" > /dev/null
   .venv/bin/dockanywhere sim replay "$d/aug.zarr" --task "$task" --report "$d/replay_aug.json" > /dev/null
-  .venv/bin/python - "$d" "$task" "$expert" <<'PY'
+  .venv/bin/python - "$d" "$task" "$expert" "${AUGMENT_FLAGS:---docks 4}" <<'PY'
 import json, sys
-d, task, expert = sys.argv[1:4]
+d, task, expert, flags = sys.argv[1:5]
+words = flags.split()
+def count(flag):
+    return int(words[words.index(flag) + 1]) if flag in words else 1
 src, aug, rep = (json.load(open(f"{d}/{k}.json")) for k in ("replay_source", "replay_aug", "aug_report"))
 o = aug["overall"]
 def med(s, key, g):
@@ -35,7 +38,7 @@ def ratio(s, g="robot"):
     c, f = med(s, "chamfer_mm", g), med(s, "chamfer_floor_mm", g)
     return None if c is None or not f else round(c / f, 3)
 per_ep = [ratio(e) for e in aug["episodes"]]
-requested = 4 * len(rep["source_episodes"])
+requested = count("--docks") * count("--placements") * len(rep["source_episodes"])
 print(json.dumps({"task": task, "expert": expert, "check": open(f"{d}/check.txt").read().strip(),
                   "accepted": f"{len(rep['episodes'])} of {requested} requested",
                   "replay": f"{o['success']} of {o['episodes']} ({o['success_rate']:.3f})",
