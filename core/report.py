@@ -21,7 +21,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from .vocabulary import RefusalReason, SegmentKind
+from .vocabulary import RefusalReason, RobotPoints, SegmentKind
 
 Span = tuple[int, int]
 Dock = tuple[float, float, float]
@@ -75,7 +75,7 @@ class EpisodeReport(ReportModel):
     frames: Span
     segments: list[OutputSegment]
     checks: EpisodeChecks
-    robot_points: str
+    robot_points: RobotPoints
     #: only when placements are on
     placement: PlacementEntry | None = None
     #: replanned end-effector path, world ``[x m, y m]`` per frame

@@ -1,4 +1,5 @@
-"""The words of an augmentation, defined once: segment kinds, refusal reasons and motion planners.
+"""The words of an augmentation, defined once: segment kinds, refusal reasons, motion planners and where
+an output's robot points came from.
 
 StrEnum members compare and serialise as their plain strings, so reports, requests, CLI choices and
 the service's schema all carry the same words. Only the standard library is imported here: the CLI's
@@ -38,3 +39,14 @@ class Planner(StrEnum):
     AORRTC = "AORRTC"
     RRT = "RRT"
     INFORMED_RRT_STAR = "InformedRRTstar"
+
+
+class RobotPoints(StrEnum):
+    """Where an output episode's robot points came from (reported per output episode)."""
+
+    #: rendered from the robot model at the output joints, seen from the dataset's camera
+    RENDERED = "rendered"
+    #: each source robot point moved with its link (joints, no camera)
+    LINKWISE = "linkwise"
+    #: the source's robot points moved with the end effector (no joints)
+    RIGID = "rigid"

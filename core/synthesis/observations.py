@@ -34,7 +34,7 @@ import numpy as np
 from .. import frames
 from ..parsing.objects import LABEL_ROBOT
 from ..parsing.parse import ParsedEpisode
-from ..vocabulary import SegmentKind
+from ..vocabulary import RobotPoints, SegmentKind
 from .actions import GeneratedActions
 from .robot_points import LINKWISE, RENDERED, RIGID, render_robot_points
 
@@ -50,7 +50,7 @@ class SyntheticEpisode:
     action: np.ndarray
     point_label: np.ndarray
     joint_pos: np.ndarray | None
-    robot_points: str = RIGID
+    robot_points: RobotPoints = RIGID
     #: renders the robot's points of the given frames in place (rendered mode, until ``render``)
     _render: Callable[[np.ndarray], None] | None = field(default=None, repr=False)
     _unrendered: np.ndarray | None = field(default=None, repr=False)
