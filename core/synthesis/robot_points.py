@@ -11,9 +11,10 @@ slots of the source's robot points (farthest-point sampled to their count with f
 sampler the recorder uses); every scene and object point keeps its index and value, since the
 method keeps the static scene and the objects as recorded.
 
-What the z-buffer skips, none of which can change a visible point: samples whose surface faces
-away from the camera (the meshes are closed), and links wholly outside the crop box unless their
-image box overlaps a drawn pixel farther than their nearest corner (they could hide it). Frames
+What the z-buffer skips: samples whose surface faces away from the camera (the meshes are closed, so
+such a sample only shows through a gap between front samples: skipping them moves a cloud by a
+fraction of a millimetre), and links wholly outside the crop box unless their image box overlaps a
+drawn pixel farther than their nearest corner (they could hide it; skipping the others is exact). Frames
 are z-buffered in batches, one ``minimum.at`` over a key of depth and sample index.
 """
 
