@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..report import parse_report
 from ..vocabulary import SegmentKind
 
 
@@ -172,6 +171,7 @@ def _eval(args) -> dict:
 
 
 def _picture(args) -> dict:
+    from ..report import parse_report  # pydantic: the parser itself imports nothing beyond the standard library
     from .picture import plot_three
 
     report = parse_report(args.report)
