@@ -136,7 +136,7 @@ def merge_results(parts: list[dict], arm_order: tuple[str, ...] = ()) -> dict:
     order = [a for a in arm_order if a in arms] + [a for a in arms if a not in arm_order]
     rows = sorted((r for p in parts for r in p["rows"]), key=lambda r: order.index(r["arm"]))
     protocol = {**parts[0]["protocol"]}
-    protocol["optimizer_steps"] = {a: s for p in parts for a, s in p["protocol"]["optimizer_steps"].items()}
-    protocol["optimizer_steps"] = {a: protocol["optimizer_steps"][a] for a in order}
+    steps = {a: n for p in parts for a, n in p["protocol"]["optimizer_steps"].items()}
+    protocol["optimizer_steps"] = {a: steps[a] for a in order}
     protocol["experiment"] = {**protocol["experiment"], "arms": order}
     return {"protocol": protocol, "rows": rows, "arms": {a: arms[a] for a in order}}

@@ -36,7 +36,7 @@ from ..parsing.objects import LABEL_ROBOT
 from ..parsing.parse import ParsedEpisode
 from ..vocabulary import RobotPoints, SegmentKind
 from .actions import GeneratedActions
-from .robot_points import LINKWISE, RENDERED, RIGID, render_robot_points
+from .robot_points import render_robot_points
 
 
 @dataclass
@@ -50,7 +50,7 @@ class SyntheticEpisode:
     action: np.ndarray
     point_label: np.ndarray
     joint_pos: np.ndarray | None
-    robot_points: RobotPoints = RIGID
+    robot_points: RobotPoints = RobotPoints.RIGID
     #: renders the robot's points of the given frames in place (rendered mode, until ``render``)
     _render: Callable[[np.ndarray], None] | None = field(default=None, repr=False)
     _unrendered: np.ndarray | None = field(default=None, repr=False)
@@ -168,8 +168,14 @@ def synthesize(
     moving = parsed.masks.moving[src] & ~fixed[:, None]
     labels = parsed.masks.labels[src]
     linkwise = episode.joint_pos is not None and robot is not None
-    mode = RIGID if not linkwise else RENDERED if attrs.camera is not None else LINKWISE
-    if mode == LINKWISE:
+    mode = (
+        RobotPoints.RIGID
+        if not linkwise
+        else RobotPoints.RENDERED
+        if attrs.camera is not None
+        else RobotPoints.LINKWISE
+    )
+    if mode == RobotPoints.LINKWISE:
         # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
         # arm points move with their links in every frame (the hand's own motion is ~0 in skills).
         arm = parsed.masks.moving[src] & (labels == LABEL_ROBOT)
@@ -183,7 +189,9 @@ def synthesize(
     joint_pos = None
     if linkwise:
         joint_pos = _observed_joints(robot, new_ee, dock, episode.joint_pos[src], gen.joints)
-        sel = arm[f, n] if mode == LINKWISE else np.zeros(len(f), dtype=bool)  # held objects follow the hand
+        sel = (
+            arm[f, n] if mode == RobotPoints.LINKWISE else np.zeros(len(f), dtype=bool)
+        )  # held objects follow the hand
         if sel.any():
             moved[sel] = _linkwise_points(robot, episode.joint_pos[src], joint_pos, source_dock, dock, f[sel], xyz[sel])
     pc[f, n, :3] = moved.astype(np.float32)
@@ -199,7 +207,7 @@ def synthesize(
                 np.einsum("mij,mj->mi", Tk[:, :3, :3], pc[fk, nk, :3].astype(np.float64)) + Tk[:, :3, 3]
             ).astype(np.float32)
     render = unrendered = None
-    if mode == RENDERED:
+    if mode == RobotPoints.RENDERED:
         assert joint_pos is not None  # rendered mode needs joints, which link-wise editing observed
         xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
         box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))

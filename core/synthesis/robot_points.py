@@ -28,10 +28,7 @@ import numpy as np
 
 from .. import frames
 from ..parsing.objects import LABEL_ROBOT
-from ..vocabulary import RobotPoints
 
-#: short names of the modes, for the synthesis
-RENDERED, LINKWISE, RIGID = RobotPoints.RENDERED, RobotPoints.LINKWISE, RobotPoints.RIGID
 #: metres; robot samples are never farther from the camera than this
 _DEPTH_SPAN = 16.0
 _EMPTY = np.iinfo(np.int64).max  # a pixel no sample drew

@@ -22,13 +22,11 @@ from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 from dockanywhere.core.synthesis.robot_points import (  # noqa: E402
-    LINKWISE,
-    RENDERED,
-    RIGID,
     fps,
     render_robot_points,
     surface_samples,
 )
+from dockanywhere.core.vocabulary import RobotPoints
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 TASK = "PickCube-v1"
@@ -56,7 +54,11 @@ def sources(tmp_path_factory):
         for ep in full:
             w.add_episode(**ep.written())
     copy_dataset(full, tmp / "nojoints.zarr", change=lambda ep: {"joint_pos": None})
-    return {RENDERED: full, LINKWISE: open_dataset(tmp / "nocam.zarr"), RIGID: open_dataset(tmp / "nojoints.zarr")}
+    return {
+        RobotPoints.RENDERED: full,
+        RobotPoints.LINKWISE: open_dataset(tmp / "nocam.zarr"),
+        RobotPoints.RIGID: open_dataset(tmp / "nojoints.zarr"),
+    }
 
 
 def test_rendered_robot_points_match_the_simulators_render(sources, ref_env, tmp_path):
@@ -70,12 +72,14 @@ def test_rendered_robot_points_match_the_simulators_render(sources, ref_env, tmp
         figures[mode] = {
             k: rep[k]["robot"]["median"] for k in ("chamfer_mm", "chamfer_floor_mm", "accuracy_mm", "completeness_mm")
         }
-    rendered, linkwise = figures[RENDERED], figures[LINKWISE]
+    rendered, linkwise = figures[RobotPoints.RENDERED], figures[RobotPoints.LINKWISE]
     assert rendered["accuracy_mm"] < 3.0, figures
     assert rendered["chamfer_mm"] < 1.25 * rendered["chamfer_floor_mm"], figures
     # the link-wise edit keeps the source's pixels (accurate points) but misses the surfaces the new
     # dock brings into view, which the symmetric Chamfer counts; the rigid edit misplaces the arm
-    assert rendered["chamfer_mm"] < 0.8 * linkwise["chamfer_mm"] < 0.8 * figures[RIGID]["chamfer_mm"], figures
+    assert rendered["chamfer_mm"] < 0.8 * linkwise["chamfer_mm"] < 0.8 * figures[RobotPoints.RIGID]["chamfer_mm"], (
+        figures
+    )
 
 
 def _plain_render(robot, camera, joints, dock, slots: int, box) -> list[np.ndarray]:
@@ -103,7 +107,7 @@ def _plain_render(robot, camera, joints, dock, slots: int, box) -> list[np.ndarr
 def test_rendering_culls_only_what_cannot_be_seen(sources):
     """The renderer's shortcuts (links outside the crop that cannot hide it skipped, a batched
     float32 z-buffer, frames rendered in any order) give the plain render's points."""
-    src = sources[RENDERED]
+    src = sources[RobotPoints.RENDERED]
     robot = RobotModel.from_config(robot_config_from_attrs(src.attrs))
     ep = src.episode(0)
     dock = np.asarray(ep.base_pose) + [0.08, -0.1, 0.3]  # a new dock brings other links into view
