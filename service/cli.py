@@ -9,7 +9,6 @@ import argparse
 import contextlib
 import os
 import signal
-import subprocess
 import sys
 from collections.abc import Iterator
 
@@ -138,16 +137,20 @@ def cmd_serve(args) -> int:
     if not settings.api_tokens:
         raise ValueError("no API tokens: set DOCKANYWHERE_API_TOKENS=token1,token2")
     worker = args.worker if args.worker is not None else settings.redis_url is None
-    proc = None
+    supervisor = None
     if worker:
+        from .supervisor import WorkerSupervisor
+
         ready = settings.data_dir / "run" / f"worker-{os.getpid()}.ready"
         ready.unlink(missing_ok=True)
         settings = settings.model_copy(update={"worker_ready_file": ready})
-        proc = subprocess.Popen(
+        supervisor = WorkerSupervisor(
             worker_command(args.concurrency),
-            preexec_fn=_background_priority,
             env=os.environ | {"DOCKANYWHERE_WORKER_READY_FILE": str(ready)},
-        )
+            preexec_fn=_background_priority,
+            # also when the worker died without its shutdown signal: a stale file would say "ready"
+            on_exit=lambda: ready.unlink(missing_ok=True),
+        ).start()
     # uvicorn re-raises the SIGTERM/SIGINT it caught once it has shut down; with the default handler
     # that kills this process before `finally` could stop the worker, leaving it orphaned.
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -155,12 +158,8 @@ def cmd_serve(args) -> int:
     try:
         uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info", access_log=args.access_log)
     finally:
-        if proc is not None:
-            proc.terminate()
-            proc.wait(timeout=30)
-            # also when the worker died without its shutdown signal: a stale file would say "ready"
-            if settings.worker_ready_file is not None:
-                settings.worker_ready_file.unlink(missing_ok=True)
+        if supervisor is not None:
+            supervisor.stop()
     return 0
 
 

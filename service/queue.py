@@ -10,9 +10,10 @@ worker that dies mid-task leaves its message to be redelivered (on Redis after
 rewrites the same artifacts. No result backend: job state lives in the records.
 
 Brokers: ``DOCKANYWHERE_REDIS_URL`` when set (the distributed set-up); otherwise
-kombu's filesystem transport under ``{data_dir}/broker``, an embedded broker that
-lets one machine run the API and a worker with nothing else installed (it
-removes a message when it is delivered, so it does not redeliver after a crash).
+a filesystem transport under ``{data_dir}/broker`` (:mod:`.embedded_broker`), an
+embedded broker that lets one machine run the API and a worker with nothing else
+installed (it removes a message when it is delivered, so it does not redeliver
+after a crash: the reaper re-sends).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from typing import Any
 
 from celery import Celery
 
+from . import embedded_broker
 from .settings import Settings
 from .vocabulary import JobKind
 
@@ -96,7 +98,7 @@ def broker(settings: Settings) -> tuple[str, dict[str, Any]]:
     root = embedded_broker_dir(settings)
     for sub in ("queue", "control"):
         (root / sub).mkdir(parents=True, exist_ok=True)
-    return "filesystem://", {
+    return f"{embedded_broker.SCHEME}://", {
         "data_folder_in": str(root / "queue"),
         "data_folder_out": str(root / "queue"),
         "control_folder": str(root / "control"),

@@ -6,9 +6,12 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import httpx
-from conftest import MUG, TOKEN, free_port, stack_env, upload, wait_job, wait_until, zip_dataset
+from conftest import MUG, SPECS, TOKEN, free_port, stack_env, upload, wait_job, wait_until, zip_dataset
+
+FLOWER = MUG.parent / "flower.zarr"
 
 
 def _readyz(url: str) -> dict | None:
@@ -16,6 +19,68 @@ def _readyz(url: str) -> dict | None:
         return httpx.get(f"{url}/readyz", timeout=2).json()
     except httpx.HTTPError:
         return None
+
+
+def _serve(tmp_path, port: int) -> subprocess.Popen:
+    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115
+    return subprocess.Popen(
+        [sys.executable, "-m", "dockanywhere.service.cli", "serve", "--port", str(port)],
+        env=stack_env(tmp_path, None),
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+
+
+def _process_tree(pid: int) -> list[int]:
+    kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    return [pid, *(p for k in kids for p in _process_tree(int(k)))]
+
+
+def _worker_pid(tmp_path, url: str, other_than: int | None = None) -> int:
+    """The pid of the embedded worker once /readyz says it is ready (and it is not ``other_than``)."""
+
+    def ready_pid() -> int | None:
+        ready = list((tmp_path / "data" / "run").glob("worker-*.ready"))
+        if not ready or (r := _readyz(url)) is None or r["status"] != "ready":
+            return None
+        try:
+            pid = int(ready[0].read_text())
+        except (FileNotFoundError, ValueError):
+            return None
+        return pid if pid != other_than else None
+
+    return wait_until(ready_pid, 120, "the embedded worker")
+
+
+def test_serve_starts_its_worker_again_when_it_dies_and_the_job_finishes(tmp_path):
+    """The one-machine stack has one worker: SIGKILLed mid-job (with its pool) it is started again and
+    the job it held succeeds, with the default heartbeat settings; a torn message file in the embedded
+    broker's queue (a writer that died mid-write) is set aside and does not stop the worker."""
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    proc = _serve(tmp_path, port)
+    try:
+        first = _worker_pid(tmp_path, url)
+        queue = tmp_path / "data" / "broker" / "queue"
+        (queue / "000000000000001_torn.augment.msg").write_bytes(b'{"body": "eyJ')
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60) as c:
+            ds = upload(c, zip_dataset(FLOWER, tmp_path / "flower.zip"), SPECS / "flower.yaml").json()
+            job = c.post("/v1/jobs/augment", json={"dataset_id": ds["id"], "sample": {"count": 12}, "seed": 0})
+            job_id = job.json()["id"]
+            wait_until(lambda: "part" in c.get(f"/v1/jobs/{job_id}").json()["stage"], 120, "a part to start")
+            assert (queue / "rejected" / f"{first}-000000000000001_torn.augment.msg").exists()
+            for pid in _process_tree(first):
+                os.kill(pid, signal.SIGKILL)
+            assert c.get(f"/v1/jobs/{job_id}").json()["state"] == "running"
+            _worker_pid(tmp_path, url, other_than=first)
+            done = wait_job(c, job_id, timeout_s=180)
+        assert done["state"] == "succeeded", (tmp_path / "serve.log").read_text()[-3000:]
+        assert done["result"]["episodes"] == 36
+        assert "the worker (pid" in (tmp_path / "serve.log").read_text()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
 
 
 def test_serve_is_ready_only_once_its_worker_has_loaded(tmp_path):
