@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import venv
@@ -32,5 +33,20 @@ def test_wheel_in_fresh_venv(tmp_path):
     res = subprocess.run([str(env / "bin" / "dockanywhere"), "--help"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert "augment" in res.stdout and "inspect" in res.stdout
+    commands = _every_help(env / "bin" / "dockanywhere", [])
+    assert {"augment", "serve", "submit", "sim record", "experiment merge"} <= set(commands), commands
     res = subprocess.run([str(py), "-c", "import core"], capture_output=True, text=True, cwd=tmp_path)
     assert res.returncode != 0  # no generic top-level name claimed
+
+
+def _every_help(exe: Path, path: list[str]) -> list[str]:
+    """Run ``--help`` of the command ``path`` and of every subcommand under it (a venv without the
+    dependencies: building the parser must import nothing heavy); the command paths seen."""
+    res = subprocess.run([str(exe), *path, "--help"], capture_output=True, text=True)
+    assert res.returncode == 0, (path, res.stderr[-2000:])
+    usage = res.stdout.split("\n\n", 1)[0]
+    subs = re.search(r"\{([\w,-]+)\}\s+\.\.\.", usage)  # a subcommand group, not an option's choices
+    seen = [" ".join(path)]
+    for name in subs.group(1).split(",") if subs else ():
+        seen += _every_help(exe, [*path, name])
+    return seen

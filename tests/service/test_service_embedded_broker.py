@@ -31,10 +31,11 @@ def _produce(root: str, who: int) -> None:
         q.close()
 
 
-def _consume(root: str, out: mp.Queue, idle_s: float) -> None:
+def _consume(root: str, out: mp.Queue, ready, idle_s: float) -> None:
     got = []
     with _connection(root) as conn:
         q = conn.SimpleQueue("jobs")
+        ready.release()
         while True:
             try:
                 message = q.get(timeout=idle_s)
@@ -50,10 +51,14 @@ def _consume(root: str, out: mp.Queue, idle_s: float) -> None:
 def test_concurrent_producers_and_consumers_get_every_message_once(tmp_path):
     (tmp_path / "queue").mkdir()
     ctx = mp.get_context("spawn")
-    out = ctx.Queue()
-    consumers = [ctx.Process(target=_consume, args=(str(tmp_path), out, 5.0)) for _ in range(2)]
+    out, ready = ctx.Queue(), ctx.Semaphore(0)
+    consumers = [ctx.Process(target=_consume, args=(str(tmp_path), out, ready, 5.0)) for _ in range(2)]
     producers = [ctx.Process(target=_produce, args=(str(tmp_path), who)) for who in range(2)]
-    for p in consumers + producers:
+    for p in consumers:
+        p.start()
+    for _ in consumers:  # both poll before the first message is sent
+        assert ready.acquire(timeout=60)
+    for p in producers:
         p.start()
     received = [out.get(timeout=120) for _ in consumers]
     for p in consumers + producers:

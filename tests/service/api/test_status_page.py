@@ -102,6 +102,8 @@ def _wait_page(driver, tmp_path, until, what: str) -> dict:
 
 
 def test_status_page_shows_train_failures_and_mistakes_in_words(tmp_path, local_stack, chromium):
+    from selenium.webdriver.support.ui import WebDriverWait
+
     stack = local_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
@@ -129,9 +131,13 @@ def test_status_page_shows_train_failures_and_mistakes_in_words(tmp_path, local_
     driver.refresh()
     page = _wait_page(driver, tmp_path, lambda p: p["failure"], "the failed job's reason")
     assert page["failure"] == "It failed: " + failed["error"]
-    bar = driver.execute_script(
-        "return document.querySelector(arguments[0]).value", f'tr.job[data-id="{failed["id"]}"] progress'
-    )
+    # the job list is a fetch of its own: wait for the failed job's row
+    bar = WebDriverWait(driver, 30, poll_frequency=0.2).until(
+        lambda d: d.execute_script(
+            "const b = document.querySelector(arguments[0]); return b ? [b.value] : null",
+            f'tr.job[data-id="{failed["id"]}"] progress',
+        )
+    )[0]
     assert bar == 1  # a failed job's bar is full (in the failed colour), not left where it stopped
 
     driver.get(f"{stack.url}/#token={TOKEN}&job=0123456789abcdef")
