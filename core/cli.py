@@ -13,7 +13,8 @@ import sys
 from collections.abc import Callable
 
 from .docks import defaults
-from .vocabulary import Planner, RefusalReason
+from .parsing import defaults as parse_defaults
+from .vocabulary import Anchor, Planner, RefusalReason
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
@@ -93,8 +94,8 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         help="sampled turn within +-Y deg",
     )
     g = p.add_argument_group("method")
-    g.add_argument("--threshold", type=float, default=0.1, help="skill distance threshold (m)")
-    g.add_argument("--anchor", choices=["contact", "object"], default="contact")
+    g.add_argument("--threshold", type=float, default=parse_defaults.THRESHOLD_M, help="skill distance threshold (m)")
+    g.add_argument("--anchor", choices=list(Anchor), default=parse_defaults.ANCHOR)
     g.add_argument("--no-fine-motion", action="store_true", help="skills are only the near-target frames")
     g.add_argument("--boundaries", type=_ints, metavar="0,S1,M2,S2", help="manual segment starts")
     g.add_argument("--scale-frames", action="store_true", help="scale motion frame counts with path length")

@@ -28,6 +28,7 @@ from typing import Any
 from .docks import defaults
 from .docks.placements import PlacementSpec, parse_placement
 from .docks.proposals import SampleSpec, parse_dock
+from .parsing import defaults as parse_defaults
 from .parsing.parse import ParseConfig
 from .parsing.segments import SegmentConfig
 from .pipeline import AugmentConfig
@@ -37,9 +38,9 @@ from .synthesis.actions import ActionConfig
 from .vocabulary import Planner
 
 OPTION_DEFAULTS: dict[str, Any] = {
-    "threshold": 0.1,
-    "anchor": "contact",
-    "fine_motion": True,
+    "threshold": parse_defaults.THRESHOLD_M,
+    "anchor": parse_defaults.ANCHOR,
+    "fine_motion": parse_defaults.FINE_MOTION,
     "boundaries": None,
     "scale_frames": False,
     "planner": Planner.RRT_CONNECT,

@@ -1,5 +1,5 @@
-"""The words of an augmentation, defined once: segment kinds, refusal reasons, motion planners and where
-an output's robot points came from.
+"""The words of an augmentation, defined once: segment kinds, refusal reasons, parse anchors, motion
+planners and where an output's robot points came from.
 
 StrEnum members compare and serialise as their plain strings, so reports, requests, CLI choices and
 the service's schema all carry the same words. Only the standard library is imported here: the CLI's
@@ -29,6 +29,14 @@ class RefusalReason(StrEnum):
     BUDGET = "budget"
     SIMULATION = "simulation"
     PLACEMENT = "placement"
+
+
+class Anchor(StrEnum):
+    """Where a stage's skill is centred when parsing: the end effector at the gripper event, or the
+    geometric centre of the stage's target object."""
+
+    CONTACT = "contact"
+    OBJECT = "object"
 
 
 class Planner(StrEnum):

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import frames
-from ..vocabulary import SegmentKind
+from ..vocabulary import Anchor, SegmentKind
 from .objects import MotionMasks, ObjectConfig, SceneObjects, find_objects, held_intervals, motion_masks
 from .segments import Segment, SegmentConfig, contact_anchors, segment_trajectory, segments_from_boundaries
 
@@ -111,7 +111,7 @@ def parse_episode(episode, attrs, cfg: ParseConfig) -> ParsedEpisode:
     seg_cfg = cfg.segments
     anchors = contact_anchors(act[:, :3, 3], grip, seg_cfg.threshold)
     stage_objects = [objects.nearest(a, xyz0) for a in anchors]
-    if seg_cfg.anchor == "object":
+    if seg_cfg.anchor == Anchor.OBJECT:
         if any(k is None for k in stage_objects):
             raise ParseError(f"episode {episode.index}: segment anchor 'object' needs an object per stage")
         anchors = objects.centres[[k for k in stage_objects if k is not None]]

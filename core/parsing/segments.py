@@ -34,7 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..vocabulary import SegmentKind
+from ..vocabulary import Anchor, SegmentKind
+from . import defaults
 
 
 @dataclass(frozen=True)
@@ -64,9 +65,9 @@ class Segment:
 class SegmentConfig:
     """How to split a trajectory into motion and skill segments."""
 
-    threshold: float = 0.1
-    anchor: str = "contact"
-    fine_motion: bool = True
+    threshold: float = defaults.THRESHOLD_M
+    anchor: Anchor = defaults.ANCHOR
+    fine_motion: bool = defaults.FINE_MOTION
     horizontal_ratio: float = 0.7
     vertical_ratio: float = 0.3
     refine_radius: float = 3.0
@@ -77,8 +78,9 @@ class SegmentConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 2.0:
             raise ValueError(f"segment threshold must be in (0, 2) m, got {self.threshold}")
-        if self.anchor not in ("contact", "object"):
-            raise ValueError(f"segment anchor must be 'contact' or 'object', got {self.anchor!r}")
+        if self.anchor not in tuple(Anchor):
+            raise ValueError(f"segment anchor must be one of {', '.join(Anchor)}, got {self.anchor!r}")
+        object.__setattr__(self, "anchor", Anchor(self.anchor))
         if not 0.0 < self.horizontal_ratio <= 1.0:
             raise ValueError(f"horizontal_ratio must be in (0, 1], got {self.horizontal_ratio}")
         if not 0.0 <= self.vertical_ratio < 1.0:

@@ -7,8 +7,9 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from dockanywhere.core.docks import defaults
+from dockanywhere.core.parsing import defaults as parse_defaults
 from dockanywhere.core.report import AugmentSummary
-from dockanywhere.core.vocabulary import Planner
+from dockanywhere.core.vocabulary import Anchor, Planner
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from ..vocabulary import JobKind, JobState
@@ -83,9 +84,9 @@ SimTask = Literal[
 
 class AugmentOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    threshold: Annotated[float, Field(strict=True, gt=0, lt=2, allow_inf_nan=False)] = 0.1
-    anchor: Literal["contact", "object"] = "contact"
-    fine_motion: bool = True
+    threshold: Annotated[float, Field(strict=True, gt=0, lt=2, allow_inf_nan=False)] = parse_defaults.THRESHOLD_M
+    anchor: Anchor = parse_defaults.ANCHOR
+    fine_motion: bool = parse_defaults.FINE_MOTION
     boundaries: list[Annotated[Int, Field(ge=0)]] | None = None
     scale_frames: bool = False
     planner: Planner = Planner.RRT_CONNECT

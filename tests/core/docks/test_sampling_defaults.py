@@ -1,4 +1,4 @@
-"""One set of sampling defaults: the CLI's flags, the request parser, the core's specs and the
+"""One set of sampling and parsing defaults: the CLI's flags, the request parser, the core's specs and the
 service's request schema give the same augmentation when a field is left out."""
 
 from __future__ import annotations
@@ -7,8 +7,9 @@ import pytest
 from dockanywhere.core.cli import augment_request, build_parser
 from dockanywhere.core.docks.placements import PlacementSpec
 from dockanywhere.core.docks.proposals import SampleSpec
+from dockanywhere.core.parsing.segments import SegmentConfig
 from dockanywhere.core.request import augment_config_from_request
-from dockanywhere.core.vocabulary import Planner
+from dockanywhere.core.vocabulary import Anchor, Planner
 from dockanywhere.service.schemas.jobs import AugmentJobCreate
 
 SAMPLED = ("distance_ratio", "bearing_deg", "yaw_deg", "seed", "budget")
@@ -38,6 +39,20 @@ def test_placement_defaults_agree_everywhere():
     api = augment_config_from_request(AugmentJobCreate.model_validate(body).core_request()).placements
     for name in PLACED:
         assert getattr(cli, name) == getattr(bare, name) == getattr(api, name) == getattr(core, name), name
+
+
+def test_parse_defaults_agree_everywhere():
+    core = SegmentConfig()
+    cli = augment_config_from_request(augment_request(_cli_args("--docks", "1"))).parse.segments
+    bare = augment_config_from_request({"sample": {"count": 1}}).parse.segments
+    api_body = AugmentJobCreate.model_validate({"dataset_id": "D", "sample": {"count": 1}}).core_request()
+    api = augment_config_from_request(api_body).parse.segments
+    assert cli == bare == api == core
+    assert core.anchor is Anchor.CONTACT and core.threshold == 0.1 and core.fine_motion
+    for anchor in Anchor:  # every anchor the core knows is offered by the CLI and the API
+        assert augment_request(_cli_args("--docks", "1", "--anchor", anchor))["options"]["anchor"] == anchor
+        body = {"dataset_id": "D", "sample": {"count": 1}, "options": {"anchor": anchor}}
+        assert AugmentJobCreate.model_validate(body).core_request()["options"]["anchor"] == anchor
 
 
 def test_planner_default_agrees_everywhere():
