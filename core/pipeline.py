@@ -29,7 +29,7 @@ from .docks.placements import (
     placement_report,
 )
 from .docks.proposals import SampleSpec, sample_docks
-from .parallel import open_pool, run_in_child
+from .parallel import OrderedPool, WorkerDied
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
 from .report import AugmentReport, EpisodeReport, Refusal, SourceEpisodeReport, nothing_accepted
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
@@ -540,9 +540,13 @@ def augment(
 
     pooled = workers > 1 and len(indices) > 1
     # the pool is forked before the writer thread exists (a fork copies no running thread)
-    pool = open_pool(partial(_augment_in_child, source, cfg, robot), min(workers, len(indices))) if pooled else None
+    pool = (
+        OrderedPool(partial(_augment_in_child, source, cfg, robot), indices, min(workers, len(indices)))
+        if pooled
+        else None
+    )
     try:
-        batches: Iterator[ChildResult] = pool.imap(run_in_child, indices) if pool is not None else iter(())
+        batches: Iterator[ChildResult] = iter(pool) if pool is not None else iter(())
         writer = BackgroundWriter(DatasetWriter(out_path, attrs, overwrite=overwrite))
         with writer:
             t_prev = time.perf_counter()
@@ -565,12 +569,12 @@ def augment(
                 writer.abort()
             t_close = time.perf_counter()
         timing = {"close": round(time.perf_counter() - t_close, 4)}
-    except DatasetError as e:
+    except (DatasetError, WorkerDied) as e:
         raise AugmentError(str(e)) from None
     finally:
         bar.close()
         if pool is not None:
-            pool.terminate()
+            pool.close()
     for ep, w in zip(episodes, writer.write_seconds, strict=True):
         ep.stages_ms["write"] = round(w * 1000, 3)
         timer.total["write"] += w
