@@ -226,31 +226,42 @@ def _ee_arclength(path: np.ndarray, model: RobotModel, dock, rot_weight: float) 
     return np.concatenate([[0.0], np.cumsum(step)])
 
 
-def retime_uniform(path, model: RobotModel, dock, n_frames: int, *, include_start: bool) -> np.ndarray:
-    """Sample ``path`` (K, dof) rad so that the end effector moves at uniform speed.
+class UniformTiming:
+    """A joint path parametrised by its end-effector arc length, to be sampled at any frame count.
 
-    The parameter s in [0, 1] is the cumulative EE translation (m) plus
-    ``ROT_WEIGHT_M_PER_RAD`` x rotation (rad), from FK on the path densified to 0.01 rad
-    (joint-space length when the EE does not move). Frames sit at s_i = i / n_frames
-    (include_start) or (i + 1) / (n_frames + 1) (i = 0..n_frames-1): the goal is never
-    included. Returns (n_frames, dof) float64 rad.
+    The parameter s in [0, 1] is the cumulative EE translation (m) plus ``ROT_WEIGHT_M_PER_RAD`` x
+    rotation (rad), from FK on the path densified to 0.01 rad (joint-space length when the EE does
+    not move). Computed once per path: trying several frame counts costs only the interpolation.
     """
-    path = np.asarray(path, dtype=np.float64)
-    if n_frames < 0:
-        raise ValueError(f"n_frames must be >= 0, got {n_frames}")
-    if n_frames == 0:
-        return np.zeros((0, path.shape[1]))
-    dense = densify(path, 0.01)
-    s = _ee_arclength(dense, model, dock, ROT_WEIGHT_M_PER_RAD)
-    if s[-1] < 1e-9:
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
-    if s[-1] < 1e-12:
-        return np.repeat(dense[:1], n_frames, axis=0)
-    i = np.arange(n_frames)
-    targets = s[-1] * (i / n_frames if include_start else (i + 1) / (n_frames + 1))
-    idx = np.clip(np.searchsorted(s, targets, side="right") - 1, 0, len(s) - 2)
-    w = ((targets - s[idx]) / np.maximum(s[idx + 1] - s[idx], 1e-15))[:, None]
-    return dense[idx] + np.clip(w, 0.0, 1.0) * (dense[idx + 1] - dense[idx])
+
+    def __init__(self, path, model: RobotModel, dock) -> None:
+        self.dense = densify(np.asarray(path, dtype=np.float64), 0.01)
+        s = _ee_arclength(self.dense, model, dock, ROT_WEIGHT_M_PER_RAD)
+        if s[-1] < 1e-9:
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.dense, axis=0), axis=1))])
+        self.s = s
+
+    def sample(self, n_frames: int, *, include_start: bool) -> np.ndarray:
+        """Frames at s_i = i / n_frames (include_start) or (i + 1) / (n_frames + 1) (i = 0..n_frames-1):
+        the goal is never included. Returns (n_frames, dof) float64 rad."""
+        if n_frames < 0:
+            raise ValueError(f"n_frames must be >= 0, got {n_frames}")
+        dense, s = self.dense, self.s
+        if n_frames == 0:
+            return np.zeros((0, dense.shape[1]))
+        if s[-1] < 1e-12:
+            return np.repeat(dense[:1], n_frames, axis=0)
+        i = np.arange(n_frames)
+        targets = s[-1] * (i / n_frames if include_start else (i + 1) / (n_frames + 1))
+        idx = np.clip(np.searchsorted(s, targets, side="right") - 1, 0, len(s) - 2)
+        w = ((targets - s[idx]) / np.maximum(s[idx + 1] - s[idx], 1e-15))[:, None]
+        return dense[idx] + np.clip(w, 0.0, 1.0) * (dense[idx + 1] - dense[idx])
+
+
+def retime_uniform(path, model: RobotModel, dock, n_frames: int, *, include_start: bool) -> np.ndarray:
+    """Sample ``path`` (K, dof) rad so that the end effector moves at uniform speed (see
+    :class:`UniformTiming`). Returns (n_frames, dof) float64 rad."""
+    return UniformTiming(path, model, dock).sample(n_frames, include_start=include_start)
 
 
 def ee_path_length(path, model: RobotModel, dock) -> float:

@@ -22,7 +22,7 @@ import numpy as np
 from .. import frames
 from ..docks.feasibility import Infeasible
 from ..parsing.parse import ParsedEpisode
-from ..planning import PlannerConfig, PlanningError, plan_joint_path, plan_segment, scaled_frame_count
+from ..planning import PlannerConfig, PlanningError, UniformTiming, plan_joint_path, scaled_frame_count
 from ..robot import CollisionChecker, RobotModel
 from ..vocabulary import RefusalReason, SegmentKind
 from .contacts import check_skill_collisions, target_labels
@@ -130,6 +130,12 @@ def generate_actions(
             f"the carried start configuration collides at this dock ({checker.why_invalid(q_start)})",
         )
     check_skill_collisions(checker, parsed, skill_q)
+    # the source's action -> observed-state offset per frame: the output state is the new action
+    # times the offset of the source frame it stands for
+    offsets = frames.invert(parsed.action_poses) @ parsed.ee_poses
+    limit = cfg.max_step_factor * float(
+        np.linalg.norm(np.diff(parsed.ee_poses[:, :3, 3], axis=0), axis=1).max(initial=0)
+    )
     poses, joints, src_frames, out_segs = [], [], [], []
     cursor, q_prev = 0, q_start
     for i, seg in enumerate(segs):
@@ -144,9 +150,15 @@ def generate_actions(
                     RefusalReason.PLANNING, f"motion {seg.start}-{seg.stop} has no following skill to plan towards"
                 )
             q_goal = skill_q[nxt.start][0]
-            q = _plan(robot, checker, parsed, seg, q_prev, q_goal, dock, include_start=(i == 0), cfg=cfg)
+            ends = StateEnds(
+                before=(poses[-1][-1] @ offsets[src_frames[-1][-1]])[:3, 3] if poses else None,
+                after=(skill_poses(nxt)[0] @ offsets[nxt.start])[:3, 3],
+                offsets=offsets,
+                limit=limit,
+            )
+            q = _plan(robot, checker, parsed, seg, q_prev, q_goal, dock, include_start=(i == 0), cfg=cfg, ends=ends)
             poses.append(robot.fk(q, dock))
-            src_frames.append(np.round(np.linspace(seg.start, seg.stop - 1, len(q))).astype(np.int64))
+            src_frames.append(motion_source_frames(seg, len(q)))
         joints.append(q)
         out_segs.append({"kind": seg.kind, "source": [seg.start, seg.stop], "output": [cursor, cursor + len(q)]})
         cursor += len(q)
@@ -158,17 +170,56 @@ def generate_actions(
     return GeneratedActions(path, np.concatenate(joints), np.concatenate(src_frames), out_segs)
 
 
-def _plan(robot, checker, parsed, seg, q_a, q_b, dock, *, include_start: bool, cfg: ActionConfig) -> np.ndarray:
-    n = seg.length
+def motion_source_frames(seg, n: int) -> np.ndarray:
+    """``(n,) int64`` the source frame each of a replanned motion's ``n`` output frames stands for."""
+    return np.round(np.linspace(seg.start, seg.stop - 1, n)).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class StateEnds:
+    """What a motion's output states must join: the state positions ``(3,)`` world m of the output
+    frame before it (None for a leading motion) and of the next skill's first frame; offsets
+    ``(T, 4, 4)`` the source's action-to-state transform per frame; limit: the largest state step
+    allowed (m)."""
+
+    before: np.ndarray | None
+    after: np.ndarray
+    offsets: np.ndarray
+    limit: float
+
+    def largest_step(self, robot: RobotModel, dock, seg, q: np.ndarray) -> float:
+        """The largest state step (m) from ``before`` through the motion ``q`` ``(n, dof)`` to ``after``."""
+        pos = (robot.fk(q, dock) @ self.offsets[motion_source_frames(seg, len(q))])[:, :3, 3]
+        chain = np.vstack([pos if self.before is None else np.vstack([self.before, pos]), self.after])
+        return float(np.linalg.norm(np.diff(chain, axis=0), axis=1).max(initial=0.0))
+
+
+def _plan(
+    robot, checker, parsed, seg, q_a, q_b, dock, *, include_start: bool, cfg: ActionConfig, ends: StateEnds
+) -> np.ndarray:
+    """The motion's ``(n, dof)`` joints: planned once, sampled at uniform end-effector speed.
+
+    With ``scale_frames`` the frame count follows the path's length, but a motion is never sped up
+    so far that its state jumps: the state carries the source's tracking lag frame by frame (the
+    offset of the source frame each output frame stands for), and squeezing a motion skips source
+    frames, so where the source's lag changed quickly (a stepwise expert stopping) the skipped
+    change lands in one output step. The count then grows towards the source's until every step is
+    within ``ends.limit``; the source's count reproduces the source's lag sequence.
+    """
     try:
-        if cfg.scale_frames:
-            path = plan_joint_path(checker, q_a, q_b, cfg.planner)
-            src = parsed.action_poses[max(seg.start - 1, 0) : seg.stop + 1]
-            n = scaled_frame_count(path, robot, dock, n, float(frames.pose_step_lengths(src).sum()))
-        return plan_segment(checker, q_a, q_b, n, include_start=include_start, cfg=cfg.planner)
+        timing = UniformTiming(plan_joint_path(checker, q_a, q_b, cfg.planner), robot, dock)
     except PlanningError as e:
         reason = RefusalReason.COLLISION if e.reason == RefusalReason.COLLISION else RefusalReason.PLANNING
         raise Infeasible(reason, f"motion {seg.start}-{seg.stop}: {e.detail}") from None
+    if not cfg.scale_frames:
+        return timing.sample(seg.length, include_start=include_start)
+    src = parsed.action_poses[max(seg.start - 1, 0) : seg.stop + 1]
+    n = scaled_frame_count(timing.dense, robot, dock, seg.length, float(frames.pose_step_lengths(src).sum()))
+    for m in range(n, max(n, seg.length) + 1):
+        q = timing.sample(m, include_start=include_start)
+        if ends.largest_step(robot, dock, seg, q) <= ends.limit + 1e-6:
+            break
+    return q
 
 
 def check_steps(new_positions: np.ndarray, source_positions: np.ndarray, factor: float) -> None:
@@ -187,4 +238,4 @@ def check_steps(new_positions: np.ndarray, source_positions: np.ndarray, factor:
         )
 
 
-__all__ = ["ActionConfig", "GeneratedActions", "generate_actions", "check_steps"]
+__all__ = ["ActionConfig", "GeneratedActions", "StateEnds", "check_steps", "generate_actions", "motion_source_frames"]
