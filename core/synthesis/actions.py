@@ -155,6 +155,7 @@ def generate_actions(
                 after=(skill_poses(nxt)[0] @ offsets[nxt.start])[:3, 3],
                 offsets=offsets,
                 limit=limit,
+                avoid=_misaligned_count(segs, i, cursor),
             )
             q = _plan(robot, checker, parsed, seg, q_prev, q_goal, dock, include_start=(i == 0), cfg=cfg, ends=ends)
             poses.append(robot.fk(q, dock))
@@ -168,6 +169,17 @@ def generate_actions(
         # exactly the carried start pose, not its IK solution's FK (within IK tolerance)
         path[0] = frames.dock_displacement(source_dock, dock) @ parsed.action_poses[0]
     return GeneratedActions(path, np.concatenate(joints), np.concatenate(src_frames), out_segs)
+
+
+def _misaligned_count(segs, i: int, cursor: int) -> int | None:
+    """The frame count that would give the last motion ``segs[i]`` an output exactly as long as the
+    source while earlier motions changed length (output frame ``cursor`` is source frame
+    ``segs[i].start`` only when none did). An output of the source's length reads as frame-aligned
+    with it (the contract's checks compare such an output's gripper commands frame by frame), so a
+    misaligned one of that length is avoided; None when it cannot arise."""
+    if any(s.kind == SegmentKind.MOTION for s in segs[i + 1 :]) or cursor == segs[i].start:
+        return None
+    return segs[-1].stop - segs[0].start - cursor - sum(s.length for s in segs[i + 1 :])
 
 
 def motion_source_frames(seg, n: int) -> np.ndarray:
@@ -186,6 +198,8 @@ class StateEnds:
     after: np.ndarray
     offsets: np.ndarray
     limit: float
+    #: a frame count not to give this motion (see :func:`_misaligned_count`)
+    avoid: int | None = None
 
     def largest_step(self, robot: RobotModel, dock, seg, q: np.ndarray) -> float:
         """The largest state step (m) from ``before`` through the motion ``q`` ``(n, dof)`` to ``after``."""
@@ -215,7 +229,8 @@ def _plan(
         return timing.sample(seg.length, include_start=include_start)
     src = parsed.action_poses[max(seg.start - 1, 0) : seg.stop + 1]
     n = scaled_frame_count(timing.dense, robot, dock, seg.length, float(frames.pose_step_lengths(src).sum()))
-    for m in range(n, max(n, seg.length) + 1):
+    counts = [m for m in range(n, max(n, seg.length) + 1) if m != ends.avoid] or [n + 1]
+    for m in counts:
         q = timing.sample(m, include_start=include_start)
         if ends.largest_step(robot, dock, seg, q) <= ends.limit + 1e-6:
             break

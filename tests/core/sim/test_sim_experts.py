@@ -16,6 +16,7 @@ from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.expert import STYLES  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
+from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 from dockanywhere.core.vocabulary import SegmentKind  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
@@ -79,3 +80,24 @@ def test_continuous_approach_augments_to_the_requested_docks(recorded, tmp_path)
     report = augment(src, tmp_path / "aug.zarr", cfg, progress=False)
     requested = 8 * src.num_episodes
     assert len(report["episodes"]) >= 0.95 * requested, report["rejected"][:5]
+
+
+@pytest.mark.parametrize("style", STYLES)
+def test_every_style_augments_with_scaled_frames(recorded, style, tmp_path):
+    """With scaled motion frame counts no dock is refused for a jump of the state (the source's
+    tracking lag squeezed into one step), on every expert's demos of both tasks, and an output as
+    long as its source is frame-aligned with it (same gripper commands)."""
+    task, out = recorded
+    src = open_dataset(out[style])
+    cfg = AugmentConfig(sample=SampleSpec(count=4, seed=0), actions=ActionConfig(scale_frames=True))
+    out_path = tmp_path / "aug.zarr"
+    report = augment(src, out_path, cfg, progress=False, allow_empty=True)
+    jumps = [r["detail"] for r in report["rejected"] if "would jump" in r["detail"]]
+    assert not jumps, (task, style, jumps[:3])
+    whole = {r["source_episode"] for r in report["rejected"] if r["dock"] is None}
+    assert len(report["episodes"]) >= 0.9 * 4 * (src.num_episodes - len(whole)), report["rejected"][:5]
+    aug = open_dataset(out_path)
+    for k, ep in enumerate(report["episodes"]):
+        source, made = src.episode(ep["source_episode"]), aug.episode(k)
+        if len(made.state) == len(source.state):
+            assert np.array_equal(made.gripper_action(), source.gripper_action()), (task, style, k)
