@@ -7,12 +7,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import os
 import signal
 import sys
 from collections.abc import Iterator
 
 from .vocabulary import JobState
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def _register(sub) -> dict:
@@ -110,8 +113,24 @@ def worker_command(concurrency: int = 1) -> list[str]:
     ]
 
 
+def _embedded_worker_setup() -> None:
+    """In the forked child, before exec: the worker ends with ``serve`` and runs on idle CPU only."""
+    _die_with_parent()
+    _background_priority()
+
+
+def _die_with_parent() -> None:
+    """Ask the kernel for SIGTERM when ``serve`` dies, even by SIGKILL: an orphaned worker would go
+    on taking jobs beside the one the next ``serve`` starts, and never stop (Linux only)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
 def _background_priority() -> None:
-    """Run (in the forked child, before exec) the worker beside the API on idle CPU only.
+    """Run the worker beside the API on idle CPU only.
 
     On a small machine its planning would otherwise stall the API's answers to pollers (measured: p99
     65-70 ms at nice 10 while a job ran, against ~20 ms idle). SCHED_IDLE yields to any normal
@@ -147,7 +166,7 @@ def cmd_serve(args) -> int:
         supervisor = WorkerSupervisor(
             worker_command(args.concurrency),
             env=os.environ | {"DOCKANYWHERE_WORKER_READY_FILE": str(ready)},
-            preexec_fn=_background_priority,
+            preexec_fn=_embedded_worker_setup,
             # also when the worker died without its shutdown signal: a stale file would say "ready"
             on_exit=lambda: ready.unlink(missing_ok=True),
         ).start()

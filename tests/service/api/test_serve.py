@@ -55,8 +55,9 @@ def _worker_pid(tmp_path, url: str, other_than: int | None = None) -> int:
 
 def test_serve_starts_its_worker_again_when_it_dies_and_the_job_finishes(tmp_path):
     """The one-machine stack has one worker: SIGKILLed mid-job (with its pool) it is started again and
-    the job it held succeeds, with the default heartbeat settings; a torn message file in the embedded
-    broker's queue (a writer that died mid-write) is set aside and does not stop the worker."""
+    the job it held succeeds, with the default heartbeat settings, and it ends when serve is SIGKILLed;
+    a torn message file in the embedded broker's queue (a writer that died mid-write) is set aside and
+    does not stop the worker."""
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     proc = _serve(tmp_path, port)
@@ -73,14 +74,28 @@ def test_serve_starts_its_worker_again_when_it_dies_and_the_job_finishes(tmp_pat
             for pid in _process_tree(first):
                 os.kill(pid, signal.SIGKILL)
             assert c.get(f"/v1/jobs/{job_id}").json()["state"] == "running"
-            _worker_pid(tmp_path, url, other_than=first)
+            second = _worker_pid(tmp_path, url, other_than=first)
             done = wait_job(c, job_id, timeout_s=180)
         assert done["state"] == "succeeded", (tmp_path / "serve.log").read_text()[-3000:]
         assert done["result"]["episodes"] == 36
         assert "the worker (pid" in (tmp_path / "serve.log").read_text()
+        # serve itself SIGKILLed: its worker must not live on as an orphan taking jobs
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        wait_until(lambda: not _alive(second), 60, "the orphaned worker to stop")
     finally:
-        proc.terminate()
-        proc.wait(timeout=60)
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=60)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (ended, not yet reaped by its new parent) counts as gone
+    return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][0] != "Z"
 
 
 def test_serve_is_ready_only_once_its_worker_has_loaded(tmp_path):
