@@ -14,8 +14,8 @@ method keeps the static scene and the objects as recorded.
 What the z-buffer skips: samples whose surface faces away from the camera (the meshes are closed, so
 such a sample only shows through a gap between front samples: skipping them moves a cloud by a
 fraction of a millimetre), and links wholly outside the crop box unless their image box overlaps a
-drawn pixel farther than their nearest corner (they could hide it; skipping the others is exact). Frames
-are z-buffered in batches, one ``minimum.at`` over a key of depth and sample index.
+drawn pixel farther than their nearest corner (they could hide it; skipping the others is exact). The
+z-buffer itself is one compiled pass per frame (``zbuffer``), over a key of depth and sample index.
 """
 
 from __future__ import annotations
@@ -28,12 +28,10 @@ import numpy as np
 
 from .. import frames
 from ..parsing.objects import LABEL_ROBOT
+from . import zbuffer
 
-#: metres; robot samples are never farther from the camera than this
-_DEPTH_SPAN = 16.0
-_EMPTY = np.iinfo(np.int64).max  # a pixel no sample drew
-#: samples z-buffered at once (frames x samples per frame): small enough to stay in cache
-_CHUNK_SAMPLES = 250_000
+#: pixels z-buffered at once (frames x image): bounds the buffer's memory (8 bytes a pixel)
+_CHUNK_PIXELS = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -46,9 +44,9 @@ class SurfaceSamples:
     normals: np.ndarray
 
     @functools.cached_property
-    def normals_t(self) -> np.ndarray:
-        """``(3, P) float32`` the normals as columns."""
-        return np.ascontiguousarray(self.normals.T, dtype=np.float32)
+    def normals_f32(self) -> np.ndarray:
+        """``(P, 3) float32`` the normals, as the z-buffer reads them."""
+        return np.ascontiguousarray(self.normals, dtype=np.float32)
 
     @functools.cached_property
     def offsets(self) -> np.ndarray:
@@ -57,9 +55,9 @@ class SurfaceSamples:
         return np.einsum("ij,ij->i", self.normals, self.points).astype(np.float32)
 
     @functools.cached_property
-    def points_t(self) -> np.ndarray:
-        """``(3, P) float32`` the points as columns, for one matrix product per link and frame."""
-        return np.ascontiguousarray(self.points.T, dtype=np.float32)
+    def points_f32(self) -> np.ndarray:
+        """``(P, 3) float32`` m the points, as the z-buffer reads them."""
+        return np.ascontiguousarray(self.points, dtype=np.float32)
 
     @functools.cached_property
     def corners(self) -> np.ndarray:
@@ -77,6 +75,11 @@ class SurfaceSamples:
         cut = np.flatnonzero(np.diff(self.link)) + 1
         starts, stops = np.r_[0, cut], np.r_[cut, len(self.link)]
         return [(int(self.link[a]), (int(a), int(b))) for a, b in zip(starts, stops, strict=True)]
+
+    @functools.cached_property
+    def run_table(self) -> np.ndarray:
+        """``(R, 3) int64`` the runs as rows ``(link, start, stop)``."""
+        return np.array([(k, a, b) for k, (a, b) in self.runs], dtype=np.int64).reshape(-1, 3)
 
 
 @functools.cache
@@ -104,61 +107,35 @@ def surface_samples(robot, spacing: float = 0.004) -> SurfaceSamples:
         pts.append(frames.transform_points(link_T_geom.homogeneous, p))
         normals.append((cross[k] / (2 * area[k, None])) @ link_T_geom.rotation.T)
         links.append(np.full(n, link))
-    link_ids = np.concatenate(links)
-    order = np.argsort(link_ids, kind="stable")  # one run per link
-    return SurfaceSamples(link_ids[order], np.concatenate(pts)[order], np.concatenate(normals)[order])
+    link_ids, pts_all, normals_all = np.concatenate(links), np.concatenate(pts), np.concatenate(normals)
+    order = _drawing_order(link_ids, pts_all, normals_all)
+    return SurfaceSamples(link_ids[order], pts_all[order], normals_all[order])
 
 
-def _zbuffer(
-    best: np.ndarray, camera, img: np.ndarray, front: np.ndarray, frame: np.ndarray, first: int, bits: int
-) -> None:
-    """Draw samples into ``best`` ``(F * H * W,) int64``, the per-pixel minimum of a key of
-    quantised depth (high bits) and sample index (low ``bits``): the nearest sample wins a pixel.
+def _drawing_order(link: np.ndarray, points: np.ndarray, normals: np.ndarray, cell: float = 0.01) -> np.ndarray:
+    """``(P,) int64`` an order of the samples that keeps one run per link, and within a link groups
+    them by the direction of their normal (24 cones: a cube face, then its quadrant) and then by
+    place (Morton order of ``cell`` m cubes).
 
-    img ``(B, 3, n) float32``: the samples ``first .. first + n`` as ``K @ p_cam`` (pixel
-    coordinates times depth, depth last) in frames ``frame`` ``(B,)`` of the batch; front ``(B, n)
-    bool``: the samples whose surface faces the camera. The others are skipped: on a closed mesh a
-    surface turned away is always behind one facing the camera, and where sparse samples leave
-    a pixel of the front empty, a back sample would put a point a link's thickness too deep.
+    link ``(P,) int``; points ``(P, 3)`` m and normals ``(P, 3)`` unit, each in its link's frame.
+    Neighbours in this order mostly all face the camera or all face away, and land on nearby
+    pixels, which is what lets the z-buffer's loop predict its branch and stay in cache.
     """
-    B, _, n = img.shape
-    W, H = int(camera.width), int(camera.height)
-    z = img[:, 2]
-    ok = np.flatnonzero(front & (z > 0) & (z < _DEPTH_SPAN))
-    z = z.ravel()[ok]
-    u = img[:, 0].ravel()[ok] / z
-    v = img[:, 1].ravel()[ok] / z
-    # the pixel is the rounded projection: u in [-0.5, W - 0.5) rounds into the image
-    keep = np.flatnonzero((u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5))
-    ok, z = ok[keep], z[keep]
-    row, col = np.divmod(ok, n)
-    pix = frame[row] * (H * W) + np.rint(v[keep]).astype(np.int64) * W + np.rint(u[keep]).astype(np.int64)
-    key = (z * np.float32(_depth_scale(bits))).astype(np.int64) << bits | (col + first)
-    np.minimum.at(best, pix, key)
-
-
-def _depth_scale(bits: int) -> float:
-    """Quantisation of depth (per metre) that leaves ``bits`` low bits of an int64 key free."""
-    return 2 ** (62 - bits) / _DEPTH_SPAN
-
-
-def _may_occlude(best: np.ndarray, camera, corners: np.ndarray, bits: int) -> bool:
-    """Whether a link outside the crop box could hide a sample already drawn into one frame's
-    ``best`` ``(H * W,)``: corners ``(8, 3)`` of its sample box as ``K @ p_cam``. It cannot when
-    every drawn pixel its projection covers is nearer than the nearest corner (depth is affine, so
-    no sample of the box is nearer than that)."""
-    z = corners[:, 2]
-    if np.any(z <= 0):
-        return True
-    W, H = int(camera.width), int(camera.height)
-    u, v = corners[:, 0] / z, corners[:, 1] / z
-    u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())), W - 1)
-    v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())), H - 1)
-    if u0 > u1 or v0 > v1:
-        return False
-    drawn = best.reshape(H, W)[v0 : v1 + 1, u0 : u1 + 1]
-    drawn = drawn[drawn != _EMPTY] >> bits
-    return bool(len(drawn)) and bool(drawn.max() >= int(z.min() * _depth_scale(bits)))
+    axis = np.argmax(np.abs(normals), axis=1)
+    rows = np.arange(len(normals))
+    cone = (
+        axis * 8
+        + (normals[rows, axis] > 0) * 4
+        + (normals[rows, (axis + 1) % 3] > 0) * 2
+        + (normals[rows, (axis + 2) % 3] > 0)
+    )
+    q = np.floor(points / cell).astype(np.int64)
+    q -= q.min(axis=0)
+    morton = np.zeros(len(q), dtype=np.int64)
+    for bit in range(int(q.max(initial=0)).bit_length()):
+        for d in range(3):
+            morton |= ((q[:, d] >> bit) & 1) << (3 * bit + d)
+    return np.lexsort((morton, cone, link))
 
 
 def fps(xyz: np.ndarray, n: int) -> np.ndarray:
@@ -197,7 +174,12 @@ def render_robot_points(
     none of the model is visible keeps its edited robot points.
     """
     samples = surface_samples(robot, spacing)
-    links = robot.link_poses(np.asarray(joints, dtype=np.float64), dock)  # (T', L, 4, 4), one FK pass
+    slots = {t: np.nonzero(labels[t] == LABEL_ROBOT)[0] for t in (range(len(point_cloud)) if which is None else which)}
+    todo = np.array([t for t, s in slots.items() if len(s)], dtype=np.int64)
+    if not len(todo):
+        return
+    # only the frames asked for: the rest may be rendered by a later call
+    links = robot.link_poses(np.asarray(joints, dtype=np.float64)[todo], dock)  # (F, L, 4, 4), one FK pass
     # intrinsics times camera-from-link: one product per link gives pixel coordinates times depth
     K = np.asarray(camera.intrinsic, dtype=np.float64)
     img_T_link = (K @ frames.invert(np.asarray(camera.extrinsic, dtype=np.float64))[:3] @ links).astype(np.float32)
@@ -214,45 +196,35 @@ def render_robot_points(
         np.einsum("tlij,lcj->tlci", img_T_link[:, : len(corners), :, :3], corners)
         + img_T_link[:, : len(corners), None, :, 3]
     )
-    slots = {t: np.nonzero(labels[t] == LABEL_ROBOT)[0] for t in (range(len(point_cloud)) if which is None else which)}
-    todo = np.array([t for t, s in slots.items() if len(s)], dtype=np.int64)
     P, HW = len(samples.link), int(camera.width) * int(camera.height)
     bits = P.bit_length()
-    for chunk in np.array_split(todo, -(-len(todo) * P // _CHUNK_SAMPLES)) if len(todo) else ():
-        best = np.full(len(chunk) * HW, _EMPTY)
-        # links that reach into the crop box first; then those outside it that could hide them
-        for k, (a, b) in samples.runs:
-            rows = np.flatnonzero(touches[chunk, k])
-            _draw(best, camera, img_T_link[chunk[rows], k], eye[chunk[rows], k], samples, (a, b), rows, bits)
-        for k, (a, b) in samples.runs:
-            rows = np.array(
-                [
-                    j
-                    for j, t in enumerate(chunk)
-                    if not touches[t, k] and _may_occlude(best[j * HW : (j + 1) * HW], camera, img_corners[t, k], bits)
-                ],
-                dtype=np.int64,
-            )
-            _draw(best, camera, img_T_link[chunk[rows], k], eye[chunk[rows], k], samples, (a, b), rows, bits)
-        at = np.flatnonzero(best != _EMPTY)
+    for chunk in np.array_split(np.arange(len(todo)), -(-len(todo) * HW // _CHUNK_PIXELS)):
+        best = np.full((len(chunk), HW), zbuffer.EMPTY)
+        zbuffer.zbuffer(
+            best,
+            img_T_link[chunk],
+            eye[chunk],
+            img_corners[chunk],
+            touches[chunk],
+            samples.points_f32,
+            samples.normals_f32,
+            samples.offsets,
+            samples.run_table,
+            int(camera.width),
+            int(camera.height),
+            bits,
+            zbuffer.depth_scale(bits),
+        )
+        best = best.ravel()
+        at = np.flatnonzero(best != zbuffer.EMPTY)
         f, p = at // HW, best[at] & ((1 << bits) - 1)
         T = links[chunk[f], samples.link[p]]
         world = np.einsum("mij,mj->mi", T[:, :3, :3], samples.points[p]) + T[:, :3, 3]
         inside = np.all((world >= low) & (world <= high), axis=1)
         f, world = f[inside], world[inside]
         ends = np.searchsorted(f, np.arange(len(chunk) + 1))
-        for j, t in enumerate(chunk):
+        for j, t in enumerate(todo[chunk]):
             robot_xyz = world[ends[j] : ends[j + 1]]
             if not len(robot_xyz):
                 continue
             point_cloud[t, slots[t], :3] = robot_xyz[fps(robot_xyz, len(slots[t]))].astype(np.float32)
-
-
-def _draw(best, camera, T: np.ndarray, eye: np.ndarray, samples: SurfaceSamples, run, rows, bits: int) -> None:
-    """Z-buffer one link's samples (``run``: ``(start, stop)``) posed by ``T`` ``(B, 3, 4)`` (image
-    from link), seen from ``eye`` ``(B, 3)`` (the camera in the link's frame), into the batch rows
-    ``rows`` ``(B,)``."""
-    if len(rows):
-        a, b = run
-        front = eye @ samples.normals_t[:, a:b] >= samples.offsets[a:b]
-        _zbuffer(best, camera, T[:, :, :3] @ samples.points_t[:, a:b] + T[:, :, 3:], front, rows, a, bits)
