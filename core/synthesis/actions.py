@@ -102,6 +102,8 @@ def generate_actions(
 
     skill_motion: per skill segment (keyed by its source start frame) the world motion ``(4, 4)``
     of its target object; its poses become ``M @ a_t``. Missing keys (or None): the object stays.
+    A motion that keeps its source frame count and cannot cover its way in them without a step
+    ``check_steps`` refuses is refused first, before any IK or planning is paid for.
     """
     skill_motion = skill_motion or {}
 
@@ -115,6 +117,8 @@ def generate_actions(
             RefusalReason.COLLISION, "the base at this dock overlaps scene points (dock inside an obstacle)"
         )
     segs = parsed.segments
+    if not cfg.scale_frames:  # each motion keeps its source frame count: known before planning
+        _check_motion_reach(parsed, source_dock, dock, cfg.max_step_factor, skill_motion)
     q_start = _ik_start(robot, parsed, source_dock, dock, joint_pos)
     skill_q = {}
     q_prev = q_start
@@ -156,6 +160,46 @@ def generate_actions(
         # exactly the carried start pose, not its IK solution's FK (within IK tolerance)
         path[0] = frames.dock_displacement(source_dock, dock) @ parsed.action_poses[0]
     return GeneratedActions(path, np.concatenate(joints), np.concatenate(src_frames), out_segs)
+
+
+def _check_motion_reach(
+    parsed: ParsedEpisode, source_dock, dock, factor: float, skill_motion: dict[int, np.ndarray]
+) -> None:
+    """Refuse, before any IK or planning, a dock where some motion segment cannot cover the way
+    between the states it joins in its frames without a step ``check_steps`` refuses.
+
+    A motion joins the carried start (or the previous skill's last state) to the next skill's
+    first state, all fixed by the dock and the skills' motions alone (``skill_motion``: per skill's
+    source start frame, its world motion ``(4, 4)``; a skill's state is ``M @ o_t``). Its steps sum
+    to at least the straight distance, so the largest is at least that over their count: over the
+    limit, every plan is refused after paying for it.
+    """
+    segs = parsed.segments
+    ee = parsed.ee_poses[:, :3, 3]
+    limit = factor * np.linalg.norm(np.diff(ee, axis=0), axis=1).max(initial=0.0) + 1e-6
+
+    def state(frame: int, seg) -> np.ndarray:
+        M = skill_motion.get(seg.start)
+        return ee[frame] if M is None else frames.transform_points(M, ee[frame][None])[0]
+
+    for i, seg in enumerate(segs):
+        nxt = segs[i + 1] if i + 1 < len(segs) else None
+        if seg.kind != SegmentKind.MOTION or nxt is None or nxt.kind != SegmentKind.SKILL:
+            continue
+        if i == 0:  # the start is carried with the base; the motion's frames include it
+            a, steps = frames.transform_points(frames.dock_displacement(source_dock, dock), ee[:1])[0], seg.length
+        elif segs[i - 1].kind == SegmentKind.SKILL:
+            a, steps = state(segs[i - 1].stop - 1, segs[i - 1]), seg.length + 1
+        else:
+            continue
+        gap = float(np.linalg.norm(state(nxt.start, nxt) - a))
+        if gap > limit * steps:
+            raise Infeasible(
+                RefusalReason.PLANNING,
+                f"end effector would jump at least {gap / steps * 1000:.0f} mm a frame in motion "
+                f"{seg.start}-{seg.stop}: {steps} steps for {gap * 1000:.0f} mm (limit {factor:g} x the "
+                f"source's largest step, {(limit - 1e-6) / factor * 1000:.0f} mm)",
+            )
 
 
 def _plan(robot, checker, parsed, seg, q_a, q_b, dock, *, include_start: bool, cfg: ActionConfig) -> np.ndarray:
