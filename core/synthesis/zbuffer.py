@@ -114,3 +114,28 @@ def zbuffer(
                     bits,
                     scale,
                 )
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def visible_points(best, at, links, link, points, low, high, bits):  # pragma: no cover
+    """The world points of the drawn pixels ``at`` ``(M,) int64`` (flat indices into ``best``
+    ``(B * H * W,)``, ascending) and which of them lie in the crop box ``low``, ``high`` ``(3,)``
+    world m: ``((M, 3) float64, (M,) bool)``.
+
+    links ``(B, L, 4, 4) float64`` world from link per frame of the batch; link ``(P,) int`` and
+    points ``(P, 3) float64`` m each sample's link and place in it.
+    """
+    hw = best.shape[0] // links.shape[0]
+    mask = (np.int64(1) << bits) - 1
+    world = np.empty((len(at), 3))
+    inside = np.empty(len(at), dtype=np.bool_)
+    for m in range(len(at)):
+        p = best[at[m]] & mask
+        T = links[at[m] // hw, link[p]]
+        ok = True
+        for i in range(3):
+            w = T[i, 0] * points[p, 0] + T[i, 1] * points[p, 1] + T[i, 2] * points[p, 2] + T[i, 3]
+            world[m, i] = w
+            ok &= (w >= low[i]) & (w <= high[i])
+        inside[m] = ok
+    return world, inside
