@@ -16,6 +16,10 @@ such a sample only shows through a gap between front samples: skipping them move
 fraction of a millimetre), and links wholly outside the crop box unless their image box overlaps a
 drawn pixel farther than their nearest corner (they could hide it; skipping the others is exact). The
 z-buffer itself is one compiled pass per frame (``zbuffer``), over a key of depth and sample index.
+
+The 4 mm spacing leaves about 3 samples per pixel where the arm comes nearest the simulator's
+128 x 128 camera (fx 100 px, 0.66 m): a pixel there spans 6.6 mm. Sparser samples leave pixels of a
+front surface empty, and a surface behind it shows through.
 """
 
 from __future__ import annotations
@@ -222,9 +226,9 @@ def render_robot_points(
             bits,
             zbuffer.depth_scale(bits),
         )
-        best = best.ravel()
-        at = np.flatnonzero(best != zbuffer.EMPTY)
-        world, inside = zbuffer.visible_points(best, at, links[chunk], samples.link, samples.points, low, high, bits)
+        flat = best.ravel()
+        at = np.flatnonzero(flat != zbuffer.EMPTY)
+        world, inside = zbuffer.visible_points(flat, at, links[chunk], samples.link, samples.points, low, high, bits)
         f, world = at[inside] // HW, world[inside]
         ends = np.searchsorted(f, np.arange(len(chunk) + 1))
         for j, t in enumerate(todo[chunk]):
