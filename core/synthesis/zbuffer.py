@@ -3,9 +3,12 @@ sample of the links that reach into the crop, then of the links outside it that 
 keeping per pixel the nearest.
 
 Fused into one loop, a sample costs a few nanoseconds; as whole-array numpy steps (transform, facing,
-projection, pixel, key, ``minimum.at``) each of them walks every sample again, several times the cost.
-A pixel's winner is the minimum of an int64 key of quantised depth (high bits) and sample index (low
-bits), so ties break by index and the result does not depend on the drawing order.
+projection, pixel, key, ``minimum.at``) each walks every sample again: for the Panda at 128 x 128,
+0.7 ms a frame against 0.3 ms here, over samples in the order of ``robot_points._drawing_order``
+(neighbours face the same way and land on nearby pixels; unordered, 0.75 ms).
+
+A pixel's winner is the minimum of an int64 key of quantised depth (high bits) and sample index
+(low bits), so ties break by index and the result does not depend on the drawing order.
 """
 
 from __future__ import annotations
