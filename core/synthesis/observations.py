@@ -43,7 +43,8 @@ from .robot_points import render_robot_points
 class SyntheticEpisode:
     """Arrays ready for the writer: point_cloud ``(T', N, C) float32`` world;
     state ``(T', Ds) float32``; action ``(T', Da) float32`` absolute world;
-    point_label ``(T', N) uint8``; joint_pos ``(T', dof) float32`` or None."""
+    point_label ``(T', N) uint8``; joint_pos ``(T', dof) float32`` rad or None (in rendered mode a
+    frame holds its observed joints once rendered, the planned ones until then)."""
 
     point_cloud: np.ndarray
     state: np.ndarray
@@ -93,21 +94,31 @@ def _linkwise_points(
     return np.einsum("mij,mj->mi", T[:, :3, :3], xyz) + T[:, :3, 3]
 
 
-def _observed_joints(robot, new_ee: np.ndarray, dock, source_joints: np.ndarray, planned: np.ndarray) -> np.ndarray:
-    """The arm as the new observations show it: per frame, IK of the new end-effector *state*
-    ``(T', 4, 4)`` world, seeded with that frame's recorded joints ``source_joints (T', dof)``.
+def _observe_joints(
+    robot, new_ee: np.ndarray, dock, source_joints: np.ndarray, out: np.ndarray, frames: np.ndarray
+) -> None:
+    """The arm as the new observations show it, in place into ``out`` ``(T', dof)`` rad (the planned
+    joints until then) for ``frames`` ``(F,) int``: IK of each one's new end-effector *state*
+    ``new_ee`` ``(T', 4, 4)`` world, seeded with that frame's recorded joints ``source_joints (T', dof)``.
 
     The recorded joints are where the arm was (its state, which lags the commanded target), so the
     state is the pose to solve for; seeding with them picks the solution nearest the source's own
-    arm (at the source dock it returns the recorded joints). Frames without a solution keep the
-    planned joints ``(T', dof)``.
+    arm (at the source dock it returns the recorded joints). A frame's solution does not depend on
+    the others; frames without one keep the planned joints.
     """
-    out = np.array(planned, dtype=np.float64)
-    for t in range(len(new_ee)):
+    for t in frames:
         res = robot.ik(new_ee[t], dock, source_joints[t], pos_tol=1e-4, rot_tol=1e-3, restarts=0)
         if res.ok:
             out[t] = res.q
-    return out
+
+
+def _observe_and_render(observe, render, joints: np.ndarray, joints_out: np.ndarray, frames: np.ndarray) -> None:
+    """Solve the observed joints of ``frames`` ``(F,) int`` into ``joints`` ``(T', dof) float64`` rad
+    and ``joints_out`` (its float32 copy, the episode's), then render those frames' robot points:
+    a check that needs a few frames refuses an output before the rest are solved and rendered."""
+    observe(frames)
+    joints_out[frames] = joints[frames]
+    render(frames)
 
 
 def _object_paths(
@@ -188,10 +199,11 @@ def synthesize(
     new_ee = dT @ parsed.ee_poses[src]
     joint_pos = None
     if linkwise:
-        joint_pos = _observed_joints(robot, new_ee, dock, episode.joint_pos[src], gen.joints)
-        sel = (
-            arm[f, n] if mode == RobotPoints.LINKWISE else np.zeros(len(f), dtype=bool)
-        )  # held objects follow the hand
+        joint_pos = np.array(gen.joints, dtype=np.float64)
+    if mode == RobotPoints.LINKWISE:
+        assert joint_pos is not None
+        _observe_joints(robot, new_ee, dock, episode.joint_pos[src], joint_pos, np.arange(len(src)))
+        sel = arm[f, n]  # held objects follow the hand
         if sel.any():
             moved[sel] = _linkwise_points(robot, episode.joint_pos[src], joint_pos, source_dock, dock, f[sel], xyz[sel])
     pc[f, n, :3] = moved.astype(np.float32)
@@ -206,13 +218,6 @@ def synthesize(
             pc[fk, nk, :3] = (
                 np.einsum("mij,mj->mi", Tk[:, :3, :3], pc[fk, nk, :3].astype(np.float64)) + Tk[:, :3, 3]
             ).astype(np.float32)
-    render = unrendered = None
-    if mode == RobotPoints.RENDERED:
-        assert joint_pos is not None  # rendered mode needs joints, which link-wise editing observed
-        xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
-        box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))
-        render = functools.partial(render_robot_points, robot, attrs.camera, joint_pos, dock, pc, labels, box)
-        unrendered = np.ones(len(pc), dtype=bool)
     state_src = episode.state[src]
     state = attrs.state.with_poses(state_src, new_ee, attrs.rotation)
     action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation)
@@ -224,9 +229,22 @@ def synthesize(
         joint_pos = None
     elif not linkwise:  # no robot model given: the planned joints are the best estimate
         joint_pos = gen.joints
-    joint_pos = None if joint_pos is None else joint_pos.astype(np.float32)
+    joint_out = None if joint_pos is None else joint_pos.astype(np.float32)
+    render = unrendered = None
+    if mode == RobotPoints.RENDERED:
+        assert joint_pos is not None and joint_out is not None  # rendered mode has joints
+        xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
+        box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))
+        render = functools.partial(
+            _observe_and_render,
+            functools.partial(_observe_joints, robot, new_ee, dock, episode.joint_pos[src], joint_pos),
+            functools.partial(render_robot_points, robot, attrs.camera, joint_pos, dock, pc, labels, box),
+            joint_pos,
+            joint_out,
+        )
+        unrendered = np.ones(len(pc), dtype=bool)
     syn = SyntheticEpisode(
-        pc, state.astype(np.float32), action.astype(np.float32), labels, joint_pos, mode, render, unrendered
+        pc, state.astype(np.float32), action.astype(np.float32), labels, joint_out, mode, render, unrendered
     )
     if not defer_render:
         syn.render()
