@@ -16,6 +16,7 @@ Selected with the URL ``dockanywhere-fs://`` (see :func:`dockanywhere.service.qu
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import uuid
@@ -49,10 +50,14 @@ class Channel(filesystem.Channel):
     def _put(self, queue: str, payload: Any, **kwargs: Any) -> None:  # type: ignore[override]
         write_bytes_atomic(Path(self.data_folder_out) / message_name(queue), dumps(payload).encode())
 
-    def _get(self, queue: str, timeout: float | None = None) -> Any:
-        folder = Path(self.data_folder_in)
-        claimed = folder / CLAIMED
+    @functools.cached_property
+    def _claimed(self) -> Path:
+        claimed = Path(self.data_folder_in) / CLAIMED
         claimed.mkdir(exist_ok=True)
+        return claimed
+
+    def _get(self, queue: str, timeout: float | None = None) -> Any:
+        folder, claimed = Path(self.data_folder_in), self._claimed
         for name in sorted(os.listdir(folder)):
             if not is_message_of(name, queue):
                 continue

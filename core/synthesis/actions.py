@@ -133,14 +133,15 @@ def generate_actions(
             f"the carried start configuration collides at this dock ({checker.why_invalid(q_start)})",
         )
     check_skill_collisions(checker, parsed, skill_q)
-    if not cfg.scale_frames:  # each motion keeps its source frame count: known before planning
-        _check_motion_reach(parsed, source_dock, dock, cfg.max_step_factor, skill_motion)
-    # the source's action -> observed-state offset per frame: the output state is the new action
-    # times the offset of the source frame it stands for
-    offsets = frames.invert(parsed.action_poses) @ parsed.ee_poses
+    # the largest state step allowed (m), as check_steps reckons it
     limit = cfg.max_step_factor * float(
         np.linalg.norm(np.diff(parsed.ee_poses[:, :3, 3], axis=0), axis=1).max(initial=0)
     )
+    if not cfg.scale_frames:  # each motion keeps its source frame count: known before planning
+        _check_motion_reach(parsed, source_dock, dock, limit, cfg.max_step_factor, skill_motion)
+    # the source's action -> observed-state offset per frame: the output state is the new action
+    # times the offset of the source frame it stands for
+    offsets = frames.invert(parsed.action_poses) @ parsed.ee_poses
     poses, joints, src_frames, out_segs = [], [], [], []
     cursor, q_prev = 0, q_start
     for i, seg in enumerate(segs):
@@ -177,7 +178,7 @@ def generate_actions(
 
 
 def _check_motion_reach(
-    parsed: ParsedEpisode, source_dock, dock, factor: float, skill_motion: dict[int, np.ndarray]
+    parsed: ParsedEpisode, source_dock, dock, limit: float, factor: float, skill_motion: dict[int, np.ndarray]
 ) -> None:
     """Refuse, before planning, a dock where some motion segment cannot cover the way
     between the states it joins in its frames without a step ``check_steps`` refuses.
@@ -186,11 +187,11 @@ def _check_motion_reach(
     first state, all fixed by the dock and the skills' motions alone (``skill_motion``: per skill's
     source start frame, its world motion ``(4, 4)``; a skill's state is ``M @ o_t``). Its steps sum
     to at least the straight distance, so the largest is at least that over their count: over the
-    limit, every plan is refused after paying for it.
+    limit, every plan is refused after paying for it. limit: the largest state step allowed (m),
+    ``factor`` times the source's largest.
     """
     segs = parsed.segments
     ee = parsed.ee_poses[:, :3, 3]
-    limit = factor * np.linalg.norm(np.diff(ee, axis=0), axis=1).max(initial=0.0) + 1e-6
 
     def state(frame: int, seg) -> np.ndarray:
         M = skill_motion.get(seg.start)
@@ -207,12 +208,12 @@ def _check_motion_reach(
         else:
             continue
         gap = float(np.linalg.norm(state(nxt.start, nxt) - a))
-        if gap > limit * steps:
+        if gap > (limit + 1e-6) * steps:
             raise Infeasible(
                 RefusalReason.PLANNING,
                 f"end effector would jump at least {gap / steps * 1000:.0f} mm a frame in motion "
                 f"{seg.start}-{seg.stop}: {steps} steps for {gap * 1000:.0f} mm (limit {factor:g} x the "
-                f"source's largest step, {(limit - 1e-6) / factor * 1000:.0f} mm)",
+                f"source's largest step, {limit / factor * 1000:.0f} mm)",
             )
 
 
