@@ -342,6 +342,18 @@ class RobotModel:
             qs[t], ok[t] = q, good
         return qs, ok
 
+    def track(
+        self, target, dock, q0, *, pos_tol: float = 1e-4, rot_tol: float = 1e-3, max_iters: int = 100
+    ) -> IKResult:
+        """The configuration nearest ``q0`` (dof,) rad that reaches ``target`` (4, 4) world_T_ee at
+        ``dock``: Levenberg-Marquardt from ``q0`` with no pull towards ``neutral`` and no restarts,
+        as a pose controller's IK follows a moving target from the arm's current joints."""
+        T = self._model_targets(target, dock)
+        T = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        q0 = np.clip(np.asarray(q0, dtype=np.float64), self.lower, self.upper)
+        q, pe, re, ok = self._solve(T, q0, max_iters, (pos_tol, rot_tol), 0.0)
+        return IKResult(q.copy(), ok, pe, re)
+
     def reachable(self, targets, dock=(0.0, 0.0, 0.0), q0=None) -> bool:
         """True when every pose of ``targets`` (F, 4, 4) world_T_ee has an IK solution at ``dock``."""
         return bool(self.ik_trajectory(targets, dock, q0)[1].all())

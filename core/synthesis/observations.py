@@ -94,22 +94,33 @@ def _linkwise_points(
     return np.einsum("mij,mj->mi", T[:, :3, :3], xyz) + T[:, :3, 3]
 
 
-def _observe_joints(
-    robot, new_ee: np.ndarray, dock, source_joints: np.ndarray, out: np.ndarray, frames: np.ndarray
-) -> None:
-    """The arm as the new observations show it, in place into ``out`` ``(T', dof)`` rad (the planned
-    joints until then) for ``frames`` ``(F,) int``: IK of each one's new end-effector *state*
-    ``new_ee`` ``(T', 4, 4)`` world, seeded with that frame's recorded joints ``source_joints (T', dof)``.
+class ObservedJoints:
+    """The arm as the new observations show it, solved into ``out`` ``(T', dof)`` rad (the planned
+    joints until then): per frame, the configuration nearest the previous frame's that reaches the
+    new end-effector *state* ``new_ee`` ``(T', 4, 4)`` world, from ``q0`` ``(dof,)`` (the recorded
+    joints of the first output frame, which the carried start keeps).
 
-    The recorded joints are where the arm was (its state, which lags the commanded target), so the
-    state is the pose to solve for; seeding with them picks the solution nearest the source's own
-    arm (at the source dock it returns the recorded joints). A frame's solution does not depend on
-    the others; frames without one keep the planned joints.
+    The state is where the arm was (it lags the commanded target), so it is the pose to solve for.
+    Following it frame by frame without a pull towards a neutral posture is what the simulator's
+    pose controller does from the arm's current joints, so the elbow drifts as the replayed arm's
+    does (seeding each frame with the recorded joints of its source frame instead put the dataset's
+    arm 2.5-3.4 deg from the replayed one on StackCube). Call with the frames needed: the chain is
+    solved up to the last of them once; frames without a solution keep the planned joints.
     """
-    for t in frames:
-        res = robot.ik(new_ee[t], dock, source_joints[t], pos_tol=1e-4, rot_tol=1e-3, restarts=0)
-        if res.ok:
-            out[t] = res.q
+
+    def __init__(self, robot, new_ee: np.ndarray, dock, q0: np.ndarray, out: np.ndarray) -> None:
+        self.robot, self.new_ee, self.dock, self.out = robot, new_ee, dock, out
+        self._q = np.asarray(q0, dtype=np.float64)
+        self._next = 0
+
+    def __call__(self, frames: np.ndarray) -> None:
+        last = int(np.max(frames)) if len(frames) else -1
+        for t in range(self._next, last + 1):
+            res = self.robot.track(self.new_ee[t], self.dock, self._q)
+            if res.ok:
+                self._q = res.q
+                self.out[t] = res.q
+        self._next = max(self._next, last + 1)
 
 
 def _observe_and_render(observe, render, joints: np.ndarray, joints_out: np.ndarray, frames: np.ndarray) -> None:
@@ -202,7 +213,7 @@ def synthesize(
         joint_pos = np.array(gen.joints, dtype=np.float64)
     if mode == RobotPoints.LINKWISE:
         assert joint_pos is not None
-        _observe_joints(robot, new_ee, dock, episode.joint_pos[src], joint_pos, np.arange(len(src)))
+        ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)(np.arange(len(src)))
         sel = arm[f, n]  # held objects follow the hand
         if sel.any():
             moved[sel] = _linkwise_points(robot, episode.joint_pos[src], joint_pos, source_dock, dock, f[sel], xyz[sel])
@@ -237,7 +248,7 @@ def synthesize(
         box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))
         render = functools.partial(
             _observe_and_render,
-            functools.partial(_observe_joints, robot, new_ee, dock, episode.joint_pos[src], joint_pos),
+            ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos),
             functools.partial(render_robot_points, robot, attrs.camera, joint_pos, dock, pc, labels, box),
             joint_pos,
             joint_out,
