@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 from .docks import defaults
 from .parsing import defaults as parse_defaults
+from .synthesis import defaults as frame_defaults
 from .vocabulary import Anchor, Planner, RefusalReason
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
@@ -98,7 +99,19 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--anchor", choices=list(Anchor), default=parse_defaults.ANCHOR)
     g.add_argument("--no-fine-motion", action="store_true", help="skills are only the near-target frames")
     g.add_argument("--boundaries", type=_ints, metavar="0,S1,M2,S2", help="manual segment starts")
-    g.add_argument("--scale-frames", action="store_true", help="scale motion frame counts with path length")
+    g.add_argument(
+        "--scale-frames",
+        action=argparse.BooleanOptionalAction,
+        default=frame_defaults.SCALE_FRAMES,
+        help="scale motion frame counts with path length",
+    )
+    g.add_argument(
+        "--grow-frames",
+        action=argparse.BooleanOptionalAction,
+        default=frame_defaults.GROW_FRAMES,
+        help="give a motion that would jump at its source frame count the fewest more frames that do not "
+        "(--no-grow-frames: refuse the dock)",
+    )
     g.add_argument("--planner", choices=list(Planner), default=Planner.RRT_CONNECT, help="OMPL planner of the motions")
     g.add_argument("--episodes", type=_ints, help="only these source episodes")
     g.add_argument(
@@ -220,6 +233,7 @@ def augment_request(args) -> dict:
             "fine_motion": not args.no_fine_motion,
             "boundaries": list(args.boundaries) if args.boundaries else None,
             "scale_frames": args.scale_frames,
+            "grow_frames": args.grow_frames,
             "planner": args.planner,
             "validate": args.validate,
             "sim_task": args.sim_task,

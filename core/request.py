@@ -10,7 +10,8 @@ this dict, so the same request gives the same dataset wherever it runs::
     "placements": null | {"count": 2, "xy_m": 0.05, "yaw_deg": 30, "budget": null}
                   | [{"cube": [dx, dy, dyaw]}, ...],       # m, m, rad; per dock
     "options": {"threshold": 0.1, "anchor": "contact", "fine_motion": true,
-                "boundaries": null | [0, 5, 39, 46], "scale_frames": false, "planner": "RRTConnect",
+                "boundaries": null | [0, 5, 39, 46], "scale_frames": false, "grow_frames": true,
+                "planner": "RRTConnect",
                 "validate": null | "sim", "sim_task": null | "PickCube-v1"}
 
 ``validate: "sim"`` keeps only the output episodes whose task succeeds when replayed in
@@ -34,6 +35,7 @@ from .parsing.segments import SegmentConfig
 from .pipeline import AugmentConfig
 from .planning import PlannerConfig
 from .sim.envs import TASKS
+from .synthesis import defaults as frame_defaults
 from .synthesis.actions import ActionConfig
 from .vocabulary import Planner
 
@@ -42,7 +44,8 @@ OPTION_DEFAULTS: dict[str, Any] = {
     "anchor": parse_defaults.ANCHOR,
     "fine_motion": parse_defaults.FINE_MOTION,
     "boundaries": None,
-    "scale_frames": False,
+    "scale_frames": frame_defaults.SCALE_FRAMES,
+    "grow_frames": frame_defaults.GROW_FRAMES,
     "planner": Planner.RRT_CONNECT,
     "validate": None,
     "sim_task": None,
@@ -154,7 +157,11 @@ def augment_config_from_request(req: Mapping[str, Any]) -> AugmentConfig:
         segments=SegmentConfig(threshold=float(o["threshold"]), anchor=o["anchor"], fine_motion=bool(o["fine_motion"])),
         boundaries=None if o["boundaries"] is None else tuple(int(b) for b in o["boundaries"]),
     )
-    actions = ActionConfig(planner=PlannerConfig(planner=o["planner"], seed=seed), scale_frames=bool(o["scale_frames"]))
+    actions = ActionConfig(
+        planner=PlannerConfig(planner=o["planner"], seed=seed),
+        scale_frames=bool(o["scale_frames"]),
+        grow_frames=bool(o["grow_frames"]),
+    )
     episodes = req.get("episodes")
     return AugmentConfig(
         docks=docks,

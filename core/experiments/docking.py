@@ -185,7 +185,9 @@ def _augment_arm(exp: DockingExperiment, arm: str, source: Path, train_docks, ou
             count=exp.placements, xy_m=exp.placement_xy_m, yaw_deg=exp.placement_yaw_deg, seed=exp.seed
         )
     cfg = AugmentConfig(
-        docks=tuple(tuple(d) for d in docks), placements=placements, actions=ActionConfig(scale_frames=True)
+        docks=tuple((float(d[0]), float(d[1]), float(d[2])) for d in docks),
+        placements=placements,
+        actions=ActionConfig(scale_frames=True),
     )
     raw = out.with_name(out.stem + "_raw.zarr")
     report = augment(open_dataset(source), raw, cfg, overwrite=True, progress=progress, allow_empty=True)

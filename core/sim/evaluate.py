@@ -286,7 +286,8 @@ def evaluate(
             )
         attrs = attrs or native
         observer = Observer(env, attrs, num_points, workspace or Workspace(), rgb)
-        rows, rollout, done, total = [], None, 0, sum(len(v) for v in plan.values())
+        rows: list[dict[str, Any]] = []
+        rollout, done, total = None, 0, sum(len(v) for v in plan.values())
         for dock, dock_seeds in plan.items():
             res = []
             moves = (case_objects or {}).get(dock) or [None] * len(dock_seeds)

@@ -25,18 +25,23 @@ from ..parsing.parse import ParsedEpisode
 from ..planning import PlannerConfig, PlanningError, UniformTiming, plan_joint_path, scaled_frame_count
 from ..robot import CollisionChecker, RobotModel
 from ..vocabulary import RefusalReason, SegmentKind
+from . import defaults as frame_defaults
 from .contacts import check_skill_collisions, target_labels
 
 
 @dataclass(frozen=True)
 class ActionConfig:
     """scale_frames: scale each motion segment's frame count with its path length
-    instead of keeping the source's; max_step_factor: largest end-effector
-    step allowed, as a multiple of the source's largest step."""
+    instead of keeping the source's; grow_frames (when not scaling): a motion whose source
+    frame count would make the end effector jump at this dock gets the fewest more frames
+    that keep every step within the limit, instead of the dock being refused (a short
+    approach cannot cross a large base move in its few frames); max_step_factor: largest
+    end-effector step allowed, as a multiple of the source's largest step."""
 
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-    scale_frames: bool = False
-    max_step_factor: float = 2.0
+    scale_frames: bool = frame_defaults.SCALE_FRAMES
+    grow_frames: bool = frame_defaults.GROW_FRAMES
+    max_step_factor: float = frame_defaults.MAX_STEP_FACTOR
 
     def __post_init__(self) -> None:
         if self.max_step_factor <= 0:
@@ -102,9 +107,9 @@ def generate_actions(
 
     skill_motion: per skill segment (keyed by its source start frame) the world motion ``(4, 4)``
     of its target object; its poses become ``M @ a_t``. Missing keys (or None): the object stays.
-    A motion that keeps its source frame count and cannot cover its way in them without a step
-    ``check_steps`` refuses is refused before planning is paid for (after reachability and collision,
-    so that a dock keeps the reason that comes first).
+    A motion held to its source frame count (neither ``scale_frames`` nor ``grow_frames``) that
+    cannot cover its way in them without a step ``check_steps`` refuses is refused before planning
+    is paid for (after reachability and collision, so that a dock keeps the reason that comes first).
     """
     skill_motion = skill_motion or {}
 
@@ -137,7 +142,7 @@ def generate_actions(
     limit = cfg.max_step_factor * float(
         np.linalg.norm(np.diff(parsed.ee_poses[:, :3, 3], axis=0), axis=1).max(initial=0)
     )
-    if not cfg.scale_frames:  # each motion keeps its source frame count: known before planning
+    if not (cfg.scale_frames or cfg.grow_frames):  # each motion keeps its source frame count
         _check_motion_reach(parsed, source_dock, dock, limit, cfg.max_step_factor, skill_motion)
     # the source's action -> observed-state offset per frame: the output state is the new action
     # times the offset of the source frame it stands for
@@ -272,7 +277,8 @@ def _plan(
         reason = RefusalReason.COLLISION if e.reason == RefusalReason.COLLISION else RefusalReason.PLANNING
         raise Infeasible(reason, f"motion {seg.start}-{seg.stop}: {e.detail}") from None
     if not cfg.scale_frames:
-        return timing.sample(seg.length, include_start=include_start)
+        q = timing.sample(seg.length, include_start=include_start)
+        return _grown(robot, dock, seg, timing, q, include_start, ends) if cfg.grow_frames else q
     src = parsed.action_poses[max(seg.start - 1, 0) : seg.stop + 1]
     n = scaled_frame_count(timing.dense, robot, dock, seg.length, float(frames.pose_step_lengths(src).sum()))
     counts = [m for m in range(n, max(n, seg.length) + 1) if m != ends.avoid] or [n + 1]
@@ -280,6 +286,29 @@ def _plan(
         q = timing.sample(m, include_start=include_start)
         if ends.largest_step(robot, dock, seg, q) <= ends.limit + 1e-6:
             break
+    return q
+
+
+#: frame counts tried by ``_grown`` before it leaves the refusal to ``check_steps``
+_GROW_TRIES = 12
+
+
+def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start: bool, ends: StateEnds) -> np.ndarray:
+    """``q`` ``(seg.length, dof)``, the motion at its source frame count, when its state steps are
+    within ``ends.limit``; else the same path at the fewest more frames that are.
+
+    The path is sampled at uniform end-effector speed, so its steps shrink about as its frame count
+    grows: each try scales the count by the largest step over the limit (at least one more frame).
+    After ``_GROW_TRIES`` the last try is returned and ``check_steps`` refuses the dock.
+    """
+    m, step = seg.length, ends.largest_step(robot, dock, seg, q)
+    for _ in range(_GROW_TRIES):
+        if step <= ends.limit + 1e-6:
+            break
+        m = max(m + 1, int(np.ceil(m * step / ends.limit)))
+        m += m == ends.avoid
+        q = timing.sample(m, include_start=include_start)
+        step = ends.largest_step(robot, dock, seg, q)
     return q
 
 

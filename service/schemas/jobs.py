@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 from dockanywhere.core.docks import defaults
 from dockanywhere.core.parsing import defaults as parse_defaults
 from dockanywhere.core.report import AugmentSummary
+from dockanywhere.core.synthesis import defaults as frame_defaults
 from dockanywhere.core.vocabulary import Anchor, Planner
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
@@ -88,7 +89,8 @@ class AugmentOptions(BaseModel):
     anchor: Anchor = parse_defaults.ANCHOR
     fine_motion: bool = parse_defaults.FINE_MOTION
     boundaries: list[Annotated[Int, Field(ge=0)]] | None = None
-    scale_frames: bool = False
+    scale_frames: bool = frame_defaults.SCALE_FRAMES
+    grow_frames: bool = frame_defaults.GROW_FRAMES
     planner: Planner = Planner.RRT_CONNECT
     # "validate" on the wire; the attribute may not shadow BaseModel.validate
     validate_mode: Literal["sim"] | None = Field(

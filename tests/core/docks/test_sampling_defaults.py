@@ -9,6 +9,7 @@ from dockanywhere.core.docks.placements import PlacementSpec
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.parsing.segments import SegmentConfig
 from dockanywhere.core.request import augment_config_from_request
+from dockanywhere.core.synthesis.actions import ActionConfig
 from dockanywhere.core.vocabulary import Anchor, Planner
 from dockanywhere.service.schemas.jobs import AugmentJobCreate
 
@@ -62,3 +63,16 @@ def test_planner_default_agrees_everywhere():
     assert cli == api == Planner.RRT_CONNECT
     with pytest.raises(SystemExit):  # the CLI offers the planners the core accepts, no other
         _cli_args("--docks", "1", "--planner", "magic")
+
+
+def test_frame_count_defaults_agree_everywhere():
+    core = ActionConfig()
+    cli = augment_config_from_request(augment_request(_cli_args("--docks", "1"))).actions
+    bare = augment_config_from_request({"sample": {"count": 1}}).actions
+    api_body = AugmentJobCreate.model_validate({"dataset_id": "D", "sample": {"count": 1}}).core_request()
+    api = augment_config_from_request(api_body).actions
+    for name in ("scale_frames", "grow_frames", "max_step_factor"):
+        assert getattr(cli, name) == getattr(bare, name) == getattr(api, name) == getattr(core, name), name
+    assert core.grow_frames and not core.scale_frames
+    strict = augment_config_from_request(augment_request(_cli_args("--docks", "1", "--no-grow-frames"))).actions
+    assert not strict.grow_frames

@@ -17,7 +17,11 @@ SPECS = Path(__file__).resolve().parents[2] / "data" / "demogen"
 def test_the_reach_check_refuses_only_docks_the_step_check_refuses(tmp_path, monkeypatch):
     src = open_dataset(DEMOGEN / "flower.zarr", load_description(SPECS / "flower.yaml"))
     # a tight step limit: the short leading motion cannot follow the larger base moves
-    cfg = AugmentConfig(sample=SampleSpec(count=3, seed=0), actions=ActionConfig(max_step_factor=1.3), episodes=(0, 1))
+    cfg = AugmentConfig(
+        sample=SampleSpec(count=3, seed=0),
+        actions=ActionConfig(max_step_factor=1.3, grow_frames=False),  # held to the source's frame counts
+        episodes=(0, 1),
+    )
     early = augment(src, tmp_path / "early.zarr", cfg, progress=False, allow_empty=True)
     monkeypatch.setattr(actions, "_check_motion_reach", lambda *a, **k: None)
     late = augment(src, tmp_path / "late.zarr", cfg, progress=False, allow_empty=True)
