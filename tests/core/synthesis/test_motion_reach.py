@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from dockanywhere.core.dataset import load_description, open_dataset
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.pipeline import AugmentConfig, augment
@@ -36,3 +37,39 @@ def test_the_reach_check_refuses_only_docks_the_step_check_refuses(tmp_path, mon
     assert before, "no dock was refused before planning"
     # where nothing else was wrong with the dock, planning paid for the same refusal
     assert any("would jump" in late["rejected"][i]["detail"] for i in before)
+
+
+def test_grown_frames_take_the_docks_the_source_counts_refuse(tmp_path):
+    """With ``grow_frames`` (the default) a dock refused for a jump at the source's frame counts is
+    accepted with a longer leading motion whose steps stay within the limit; a dock accepted without
+    it gives the same frame counts."""
+    src = open_dataset(DEMOGEN / "flower.zarr", load_description(SPECS / "flower.yaml"))
+    tight = ActionConfig(max_step_factor=1.3, grow_frames=False)
+    sampled = augment(
+        src,
+        tmp_path / "sampled.zarr",
+        AugmentConfig(sample=SampleSpec(count=3, seed=0), actions=tight, episodes=(0,)),
+        progress=False,
+        allow_empty=True,
+    )
+    docks = tuple(tuple(r["dock"]) for r in sampled["episodes"] + sampled["rejected"] if r["dock"] is not None)
+
+    def run(name, grow):
+        cfg = AugmentConfig(docks=docks, actions=ActionConfig(max_step_factor=1.3, grow_frames=grow), episodes=(0,))
+        return augment(src, tmp_path / f"{name}.zarr", cfg, progress=False, allow_empty=True)
+
+    held, grown = run("held", False), run("grown", True)
+    jumps = {tuple(r["dock"]) for r in held["rejected"] if "would jump" in r["detail"]}
+    assert jumps, "no dock was refused for a jump at the source's frame counts"
+    out = {tuple(e["dock"]): e for e in grown["episodes"]}
+    assert jumps & set(out), "growing the motions took none of the refused docks"
+    kept = {tuple(e["dock"]) for e in held["episodes"]}
+    assert kept <= set(out)
+    source = src.episode(0).state[:, :3]
+    limit = 1.3 * np.linalg.norm(np.diff(source, axis=0), axis=1).max()
+    aug = open_dataset(tmp_path / "grown.zarr")
+    for k, e in enumerate(grown["episodes"]):
+        first = e["segments"][0]
+        n_src, n_out = first["source"][1] - first["source"][0], first["output"][1] - first["output"][0]
+        assert n_out == n_src if tuple(e["dock"]) in kept else n_out > n_src, (e["dock"], n_src, n_out)
+        assert np.linalg.norm(np.diff(aug.episode(k).state[:, :3], axis=0), axis=1).max() <= limit + 1e-5
