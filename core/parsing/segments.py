@@ -218,6 +218,15 @@ def segment_trajectory(
         notes = _overruled(skills, legacy, cfg)
     else:
         skills = _skill_runs(near, near)
+    if skills and skills[0][0] == 0 and skills[0][1] > 1:
+        # A new dock carries the start pose with the base while a skill keeps its world poses, so
+        # an episode must begin with motion: the first frame becomes a one-frame approach (its
+        # frame count grows with the way the new dock needs, see ``ActionConfig.grow_frames``).
+        skills[0] = (1, skills[0][1])
+        notes.append(
+            f"skill [0, {skills[0][1]}): the episode starts within the threshold of its target; frame 0 is "
+            "a one-frame leading motion, so that the start can be carried with the base"
+        )
     segments: list[Segment] = []
     cursor = 0
     for a, b in skills:

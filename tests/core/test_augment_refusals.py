@@ -10,20 +10,30 @@ from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.parsing.parse import ParseConfig
 from dockanywhere.core.parsing.segments import SegmentConfig
 from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment
+from dockanywhere.core.vocabulary import RefusalReason
 
 DEMOGEN = Path(__file__).resolve().parents[2] / "data" / "demogen"
 SPECS = Path(__file__).resolve().parents[1] / "data" / "demogen"
 
 
-def test_an_episode_that_starts_inside_a_skill_is_refused(tmp_path):
+def test_docks_out_of_reach_are_refused_and_nothing_is_written(tmp_path):
     src = open_dataset(DEMOGEN / "egg.zarr", load_description(SPECS / "egg.yaml"))
-    # a 1.9 m threshold puts every frame near the target: one skill from frame 0, nothing to carry
-    cfg = AugmentConfig(sample=SampleSpec(count=2), parse=ParseConfig(segments=SegmentConfig(threshold=1.9)))
+    cfg = AugmentConfig(docks=((4.0, 0.0, 0.0), (0.0, -3.0, 1.0)))  # metres from the table
     rep = augment(src, tmp_path / "o.zarr", cfg, progress=False, allow_empty=True)
     assert rep["episodes"] == [] and rep["output"] is None
-    assert {r["reason"] for r in rep["rejected"]} == {"planning"}
-    assert all("starts inside a skill" in r["detail"] and r["dock"] is None for r in rep["rejected"])
-    assert len(rep["rejected"]) == src.num_episodes
-    with pytest.raises(AugmentError, match="starts inside a skill"):
+    assert {r["reason"] for r in rep["rejected"]} == {RefusalReason.REACHABILITY}
+    assert len(rep["rejected"]) == 2 * src.num_episodes
+    with pytest.raises(AugmentError):
         augment(src, tmp_path / "o.zarr", cfg, progress=False)
     assert not (tmp_path / "o.zarr").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no temporary folder left either
+
+
+def test_an_episode_near_its_target_throughout_keeps_all_but_its_first_frame(tmp_path):
+    src = open_dataset(DEMOGEN / "egg.zarr", load_description(SPECS / "egg.yaml"))
+    # a 1.9 m threshold puts every frame near the target: one skill, after a one-frame leading motion
+    cfg = AugmentConfig(sample=SampleSpec(count=2), parse=ParseConfig(segments=SegmentConfig(threshold=1.9)))
+    rep = augment(src, tmp_path / "o.zarr", cfg, progress=False)
+    for s in rep["source_episodes"]:
+        assert [(x["kind"], x["source"]) for x in s["segments"]] == [("motion", [0, 1]), ("skill", [1, s["frames"]])]
+    assert len(rep["episodes"]) == 2 * src.num_episodes, rep["rejected"][:3]

@@ -49,3 +49,38 @@ def test_refine_options_are_validated():
         SegmentConfig(refine_radius=0.5)
     with pytest.raises(ValueError, match="refine_frames"):
         SegmentConfig(refine_frames=-1)
+
+
+def test_an_episode_that_starts_near_its_target_gets_a_leading_motion(tmp_path):
+    """Mug's demos cut to start inside their first skill (frame 6 of the skill from 5): frame 0
+    becomes a one-frame leading motion, said in the notes, and the trimmed demos augment to new
+    docks with that motion grown, their skills verbatim."""
+    from dockanywhere.core.dataset import DatasetWriter
+    from dockanywhere.core.docks.proposals import SampleSpec
+    from dockanywhere.core.pipeline import AugmentConfig, augment
+
+    src = open_dataset(DEMOGEN / "mug.zarr", load_description(SPECS / "mug.yaml"))
+    trimmed = tmp_path / "trimmed.zarr"
+    with DatasetWriter(trimmed, src.attrs) as w:
+        for i in range(src.num_episodes):
+            ep = src.episode(i)
+            cut = {
+                k: v[6:]
+                for k, v in ep.written().items()
+                if k in ("point_cloud", "state", "action") or k == "point_label" and v is not None
+            }
+            w.add_episode(**ep.written(**cut, source_episode=i))
+    short = open_dataset(trimmed)
+    for i in range(short.num_episodes):
+        p = parse_episode(short.episode(i), short.attrs, ParseConfig())
+        assert [(s.kind, s.start) for s in p.segments[:2]] == [("motion", 0), ("skill", 1)], p.segments
+        assert any("one-frame leading motion" in n for n in p.notes), p.notes
+    report = augment(short, tmp_path / "aug.zarr", AugmentConfig(sample=SampleSpec(count=2, seed=0)), progress=False)
+    assert len(report["episodes"]) == 2 * short.num_episodes, report["rejected"][:3]
+    aug = open_dataset(tmp_path / "aug.zarr")
+    for k, e in enumerate(report["episodes"]):
+        motion, skill = e["segments"][:2]
+        assert motion["output"][1] > 1  # the approach the new dock needs
+        a, b = skill["output"]
+        s0, s1 = skill["source"]
+        np.testing.assert_array_equal(aug.episode(k).state[a:b], short.episode(e["source_episode"]).state[s0:s1])
