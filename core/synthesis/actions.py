@@ -147,6 +147,7 @@ def generate_actions(
     # the source's action -> observed-state offset per frame: the output state is the new action
     # times the offset of the source frame it stands for
     offsets = frames.invert(parsed.action_poses) @ parsed.ee_poses
+    carry = frames.dock_displacement(source_dock, dock)
     poses, joints, src_frames, out_segs = [], [], [], []
     cursor, q_prev = 0, q_start
     for i, seg in enumerate(segs):
@@ -167,6 +168,7 @@ def generate_actions(
                 offsets=offsets,
                 limit=limit,
                 avoid=_misaligned_count(segs, i, cursor),
+                first=None if i else frames.transform_points(carry, parsed.ee_poses[:1, :3, 3])[0],
             )
             q = _plan(robot, checker, parsed, seg, q_prev, q_goal, dock, include_start=(i == 0), cfg=cfg, ends=ends)
             poses.append(robot.fk(q, dock))
@@ -178,7 +180,7 @@ def generate_actions(
     path = np.concatenate(poses)
     if segs[0].kind == SegmentKind.MOTION:
         # exactly the carried start pose, not its IK solution's FK (within IK tolerance)
-        path[0] = frames.dock_displacement(source_dock, dock) @ parsed.action_poses[0]
+        path[0] = carry @ parsed.action_poses[0]
     return GeneratedActions(path, np.concatenate(joints), np.concatenate(src_frames), out_segs)
 
 
@@ -251,10 +253,15 @@ class StateEnds:
     limit: float
     #: a frame count not to give this motion (see :func:`_misaligned_count`)
     avoid: int | None = None
+    #: a leading motion's first state ``(3,)`` world m: the source's, carried with the base (its
+    #: joints are the recorded ones, whose pose is the state, not the commanded action)
+    first: np.ndarray | None = None
 
     def largest_step(self, robot: RobotModel, dock, seg, q: np.ndarray) -> float:
         """The largest state step (m) from ``before`` through the motion ``q`` ``(n, dof)`` to ``after``."""
         pos = (robot.fk(q, dock) @ self.offsets[motion_source_frames(seg, len(q))])[:, :3, 3]
+        if self.first is not None and len(pos):
+            pos[0] = self.first
         chain = np.vstack([pos if self.before is None else np.vstack([self.before, pos]), self.after])
         return float(np.linalg.norm(np.diff(chain, axis=0), axis=1).max(initial=0.0))
 
