@@ -94,5 +94,7 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3, worker
         "ratio_to_copy": round(float(np.median(ms) / np.median(copy_ms)), 2),
         "stages_ms": {k: round(float(np.median(v)), 3) for k, v in sorted(stages.items())},
         "note": "per_episode_ms is main-thread wall time including refused docks and an equal share of read, "
-        "parse and the final flush; stage 'write' runs on the writer thread, overlapping the others",
+        "parse and the final flush; stage 'write' runs on the writer thread, overlapping the others; "
+        "stages 'render_*' (rendered robot points: observed-joint IK, z-buffer, farthest-point sampling) "
+        "are parts of 'synthesize' and 'visibility'",
     }

@@ -290,7 +290,7 @@ class EpisodeAugmenter:
             syn,
             gen,
             checks,
-            self.timer.lap(),
+            self.timer.lap() | {f"render_{k}": v for k, v in syn.render_s.items()},
             self.episode.env_seed,
             placement=placed,
             object_transform=objT,

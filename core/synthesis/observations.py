@@ -26,6 +26,7 @@ on the result says which of rendered, linkwise or rigid an output used.
 from __future__ import annotations
 
 import functools
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
@@ -52,6 +53,8 @@ class SyntheticEpisode:
     point_label: np.ndarray
     joint_pos: np.ndarray | None
     robot_points: RobotPoints = RobotPoints.RIGID
+    #: seconds spent rendering so far, by part: ``observed_joints``, ``zbuffer``, ``sampling``
+    render_s: dict[str, float] = field(default_factory=dict)
     #: renders the robot's points of the given frames in place (rendered mode, until ``render``)
     _render: Callable[[np.ndarray], None] | None = field(default=None, repr=False)
     _unrendered: np.ndarray | None = field(default=None, repr=False)
@@ -123,13 +126,18 @@ class ObservedJoints:
         self._next = max(self._next, last + 1)
 
 
-def _observe_and_render(observe, render, joints: np.ndarray, joints_out: np.ndarray, frames: np.ndarray) -> None:
+def _observe_and_render(
+    observe, render, joints: np.ndarray, joints_out: np.ndarray, times: dict[str, float], frames: np.ndarray
+) -> None:
     """Solve the observed joints of ``frames`` ``(F,) int`` into ``joints`` ``(T', dof) float64`` rad
     and ``joints_out`` (its float32 copy, the episode's), then render those frames' robot points:
-    a check that needs a few frames refuses an output before the rest are solved and rendered."""
+    a check that needs a few frames refuses an output before the rest are solved and rendered.
+    Seconds are added to ``times`` by part (see ``SyntheticEpisode.render_s``)."""
+    t0 = time.perf_counter()
     observe(frames)
+    times["observed_joints"] = times.get("observed_joints", 0.0) + time.perf_counter() - t0
     joints_out[frames] = joints[frames]
-    render(frames)
+    render(frames, times=times)
 
 
 def _object_paths(
@@ -242,6 +250,7 @@ def synthesize(
         joint_pos = gen.joints
     joint_out = None if joint_pos is None else joint_pos.astype(np.float32)
     render = unrendered = None
+    times: dict[str, float] = {}
     if mode == RobotPoints.RENDERED:
         assert joint_pos is not None and joint_out is not None  # rendered mode has joints
         xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
@@ -252,10 +261,11 @@ def synthesize(
             functools.partial(render_robot_points, robot, attrs.camera, joint_pos, dock, pc, labels, box),
             joint_pos,
             joint_out,
+            times,
         )
         unrendered = np.ones(len(pc), dtype=bool)
     syn = SyntheticEpisode(
-        pc, state.astype(np.float32), action.astype(np.float32), labels, joint_out, mode, render, unrendered
+        pc, state.astype(np.float32), action.astype(np.float32), labels, joint_out, mode, times, render, unrendered
     )
     if not defer_render:
         syn.render()

@@ -25,6 +25,7 @@ front surface empty, and a surface behind it shows through.
 from __future__ import annotations
 
 import functools
+import time
 from dataclasses import dataclass
 
 import fpsample
@@ -170,6 +171,7 @@ def render_robot_points(
     box: tuple[np.ndarray, np.ndarray],
     which: np.ndarray | None = None,
     spacing: float = 0.004,
+    times: dict[str, float] | None = None,
 ) -> None:
     """Replace, in place, the robot's points by those the camera sees of the robot model at ``joints``.
 
@@ -182,8 +184,11 @@ def render_robot_points(
     Every other point keeps its index and value: the static scene and the objects stay as the source
     recorded them (the method's invariant, which skill frames are checked against). The robot's slots
     of each frame get a farthest-point sample of the model's visible, cropped surface; a frame where
-    none of the model is visible keeps its edited robot points.
+    none of the model is visible keeps its edited robot points. times: seconds are added to its
+    ``"zbuffer"`` (posing, projecting, z-buffering) and ``"sampling"`` (the farthest-point sample).
     """
+    t0 = time.perf_counter()
+    sampling = 0.0
     samples = surface_samples(robot, spacing)
     slots = {t: np.nonzero(labels[t] == LABEL_ROBOT)[0] for t in (range(len(point_cloud)) if which is None else which)}
     todo = np.array([t for t, s in slots.items() if len(s)], dtype=np.int64)
@@ -231,8 +236,13 @@ def render_robot_points(
         world, inside = zbuffer.visible_points(flat, at, links[chunk], samples.link, samples.points, low, high, bits)
         f, world = at[inside] // HW, world[inside]
         ends = np.searchsorted(f, np.arange(len(chunk) + 1))
+        t1 = time.perf_counter()
         for j, t in enumerate(todo[chunk]):
             robot_xyz = world[ends[j] : ends[j + 1]]
             if not len(robot_xyz):
                 continue
             point_cloud[t, slots[t], :3] = robot_xyz[fps(robot_xyz, len(slots[t]))].astype(np.float32)
+        sampling += time.perf_counter() - t1
+    if times is not None:
+        times["zbuffer"] = times.get("zbuffer", 0.0) + time.perf_counter() - t0 - sampling
+        times["sampling"] = times.get("sampling", 0.0) + sampling

@@ -67,6 +67,14 @@ def test_rendered_robot_points_match_the_simulators_render(sources, ref_env, tmp
         out = tmp_path / f"{mode}.zarr"
         report = augment(src, out, CFG, progress=False)
         assert [e["robot_points"] for e in report["episodes"]] == [mode]
+        # the rendering's parts are timed, inside the synthesis and visibility stages they belong to
+        stages = report["episodes"][0]["stages_ms"]
+        parts = sum(v for k, v in stages.items() if k.startswith("render_"))
+        if mode == RobotPoints.RENDERED:
+            assert {"render_observed_joints", "render_zbuffer", "render_sampling"} <= set(stages), stages
+            assert 0 < parts <= stages["synthesize"] + stages["visibility"], stages
+        else:
+            assert parts == 0, stages
         rep = replay(out, TASK, env=ref_env)["overall"]
         assert rep["success"] == 1
         figures[mode] = {
