@@ -305,17 +305,28 @@ def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start
     within ``ends.limit``; else the same path at the fewest more frames that are.
 
     The path is sampled at uniform end-effector speed, so its steps shrink about as its frame count
-    grows: each try scales the count by the largest step over the limit (at least one more frame).
-    After ``_GROW_TRIES`` the last try is returned and ``check_steps`` refuses the dock.
+    grows: each try scales the count by the largest step over the limit (at least one more frame),
+    and a count that passes is then lowered while one fewer frame passes too. After ``_GROW_TRIES``
+    the last try is returned and ``check_steps`` refuses the dock.
     """
+
+    def passes(q: np.ndarray) -> bool:
+        return ends.largest_step(robot, dock, seg, q) <= ends.limit + 1e-6
+
+    if passes(q):
+        return q
     m, step = seg.length, ends.largest_step(robot, dock, seg, q)
     for _ in range(_GROW_TRIES):
-        if step <= ends.limit + 1e-6:
-            break
         m = max(m + 1, int(np.ceil(m * step / ends.limit)))
-        m += m == ends.avoid
         q = timing.sample(m, include_start=include_start)
         step = ends.largest_step(robot, dock, seg, q)
+        if step <= ends.limit + 1e-6 and m != ends.avoid:
+            while m - 1 > seg.length and m - 1 != ends.avoid:
+                fewer = timing.sample(m - 1, include_start=include_start)
+                if not passes(fewer):
+                    break
+                m, q = m - 1, fewer
+            return q
     return q
 
 
