@@ -109,7 +109,7 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         "--grow-frames",
         action=argparse.BooleanOptionalAction,
         default=frame_defaults.GROW_FRAMES,
-        help="give a motion that would jump at its source frame count the fewest more frames that do not "
+        help="give a motion that would jump at its frame count the fewest more frames that do not "
         "(--no-grow-frames: refuse the dock)",
     )
     g.add_argument("--planner", choices=list(Planner), default=Planner.RRT_CONNECT, help="OMPL planner of the motions")

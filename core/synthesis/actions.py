@@ -32,8 +32,8 @@ from .contacts import check_skill_collisions, target_labels
 @dataclass(frozen=True)
 class ActionConfig:
     """scale_frames: scale each motion segment's frame count with its path length
-    instead of keeping the source's; grow_frames (when not scaling): a motion whose source
-    frame count would make the end effector jump at this dock gets the fewest more frames
+    instead of keeping the source's; grow_frames: a motion whose frame count (the source's, or
+    the scaled one) would make the end effector jump at this dock gets the fewest more frames
     that keep every step within the limit, instead of the dock being refused (a short
     approach cannot cross a large base move in its few frames); max_step_factor: largest
     end-effector step allowed, as a multiple of the source's largest step."""
@@ -276,7 +276,8 @@ def _plan(
     offset of the source frame each output frame stands for), and squeezing a motion skips source
     frames, so where the source's lag changed quickly (a stepwise expert stopping) the skipped
     change lands in one output step. The count then grows towards the source's until every step is
-    within ``ends.limit``; the source's count reproduces the source's lag sequence.
+    within ``ends.limit``; the source's count reproduces the source's lag sequence. Past it (a base
+    move longer than the source's approach), ``grow_frames`` grows the count further.
     """
     try:
         timing = UniformTiming(plan_joint_path(checker, q_a, q_b, cfg.planner), robot, dock)
@@ -292,8 +293,8 @@ def _plan(
     for m in counts:
         q = timing.sample(m, include_start=include_start)
         if ends.largest_step(robot, dock, seg, q) <= ends.limit + 1e-6:
-            break
-    return q
+            return q
+    return _grown(robot, dock, seg, timing, q, include_start, ends) if cfg.grow_frames else q
 
 
 #: frame counts tried by ``_grown`` before it leaves the refusal to ``check_steps``
@@ -301,8 +302,8 @@ _GROW_TRIES = 12
 
 
 def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start: bool, ends: StateEnds) -> np.ndarray:
-    """``q`` ``(seg.length, dof)``, the motion at its source frame count, when its state steps are
-    within ``ends.limit``; else the same path at the fewest more frames that are.
+    """``q`` ``(n, dof)``, the motion at the count it was given (its source's, or the scaled one),
+    when its state steps are within ``ends.limit``; else the same path at the fewest more frames that are.
 
     The path is sampled at uniform end-effector speed, so its steps shrink about as its frame count
     grows: each try scales the count by the largest step over the limit (at least one more frame),
@@ -315,13 +316,14 @@ def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start
 
     if passes(q):
         return q
-    m, step = seg.length, ends.largest_step(robot, dock, seg, q)
+    start = m = len(q)
+    step = ends.largest_step(robot, dock, seg, q)
     for _ in range(_GROW_TRIES):
         m = max(m + 1, int(np.ceil(m * step / ends.limit)))
         q = timing.sample(m, include_start=include_start)
         step = ends.largest_step(robot, dock, seg, q)
         if step <= ends.limit + 1e-6 and m != ends.avoid:
-            while m - 1 > seg.length and m - 1 != ends.avoid:
+            while m - 1 > start and m - 1 != ends.avoid:
                 fewer = timing.sample(m - 1, include_start=include_start)
                 if not passes(fewer):
                     break

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 #: a motion's frame count follows its new path's length (else it keeps the source's)
 SCALE_FRAMES = False
-#: a motion kept at the source's frame count that would make the end effector jump at a new dock
-#: gets the fewest more frames that do not (else the dock is refused)
+#: a motion whose frame count (the source's, or the scaled one) would make the end effector jump at
+#: a new dock gets the fewest more frames that do not (else the dock is refused)
 GROW_FRAMES = True
 #: the largest end-effector step allowed, as a multiple of the source's largest
 MAX_STEP_FACTOR = 2.0
