@@ -331,22 +331,32 @@ class EpisodeAugmenter:
         assert self.cfg.sample is not None  # AugmentConfig holds one of the two
         return sample_docks(self.cfg.sample, self.source_dock, self.target_xy, self.index)
 
+    def _whole_episode_refusal(self) -> tuple[RefusalReason, str] | None:
+        """Why no proposal of this episode can be accepted, if that is known before trying one."""
+        if self.parsed.segments[0].kind == SegmentKind.SKILL:
+            # the start pose must be carried with the base, yet a skill keeps its world poses
+            return RefusalReason.PLANNING, (
+                "the episode starts inside a skill segment: there is no leading motion to "
+                "carry the start pose with the base (try a smaller --threshold)"
+            )
+        hidden = [n for n in self.attr_objects if n not in self.parsed.objects.names]
+        if self.cfg.placements.active and hidden:
+            # its points and the skills that handle it cannot be found, so a placement would move the
+            # simulated object and leave the dataset's where they were (or follow another object)
+            return RefusalReason.PLACEMENT, (
+                f"object {hidden[0]} is not in the first frame's points (hidden), so a placement cannot "
+                "move it and its skills consistently"
+            )
+        return None
+
     def run(self, on_result: Callable[[Accepted | Refusal], None]) -> None:
         """Try proposals (docks x placements) until the count is met (sampling) or the list ends
         (explicit)."""
         spec = self.cfg.placements
         want = self.cfg.sample.count * spec.per_dock if self.cfg.sample is not None else None
-        if self.parsed.segments[0].kind == SegmentKind.SKILL:
-            # the start pose must be carried with the base, yet a skill keeps its world poses
-            on_result(
-                Refusal(
-                    source_episode=self.index,
-                    dock=None,
-                    reason=RefusalReason.PLANNING,
-                    detail="the episode starts inside a skill segment: there is no leading motion to "
-                    "carry the start pose with the base (try a smaller --threshold)",
-                )
-            )
+        refusal = self._whole_episode_refusal()
+        if refusal is not None:
+            on_result(Refusal(source_episode=self.index, dock=None, reason=refusal[0], detail=refusal[1]))
             return
         got = tried = 0
         for d, dock in enumerate(self.proposals()):
