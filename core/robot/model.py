@@ -235,6 +235,11 @@ class RobotModel:
         """World ``world_T_ee`` (..., 4, 4) -> ``origin_T_tcp`` (..., 4, 4) in the model frame."""
         return frames.invert(self.world_T_origin(dock)) @ np.asarray(targets, dtype=np.float64) @ self.ee_T_tcp
 
+    def _target_se3(self, target, dock) -> pin.SE3:
+        """One world ``world_T_ee`` (4, 4) as the solver's model-frame SE(3) target."""
+        T = self._model_targets(target, dock)
+        return pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+
     def _solve(self, T: pin.SE3, q: np.ndarray, iters: int, tol: tuple[float, float], pull: float):
         """Levenberg-Marquardt on the local SE(3) log error; returns (q, pos_err, rot_err, ok).
 
@@ -289,8 +294,7 @@ class RobotModel:
         Starts from q0, then from ``restarts`` random configurations (``seed``-ed) if it fails.
         Joint limits are enforced by clipping plus a null-space pull to ``neutral``.
         """
-        T = self._model_targets(target, dock)
-        T = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        T = self._target_se3(target, dock)
         q = self.neutral.copy() if q0 is None else np.clip(np.asarray(q0, dtype=np.float64), self.lower, self.upper)
         rng = np.random.default_rng(seed)
         best = None
@@ -348,8 +352,7 @@ class RobotModel:
         """The configuration nearest ``q0`` (dof,) rad that reaches ``target`` (4, 4) world_T_ee at
         ``dock``: Levenberg-Marquardt from ``q0`` with no pull towards ``neutral`` and no restarts,
         as a pose controller's IK follows a moving target from the arm's current joints."""
-        T = self._model_targets(target, dock)
-        T = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        T = self._target_se3(target, dock)
         q0 = np.clip(np.asarray(q0, dtype=np.float64), self.lower, self.upper)
         q, pe, re, ok = self._solve(T, q0, max_iters, (pos_tol, rot_tol), 0.0)
         return IKResult(q.copy(), ok, pe, re)

@@ -142,12 +142,14 @@ def generate_actions(
     limit = cfg.max_step_factor * float(
         np.linalg.norm(np.diff(parsed.ee_poses[:, :3, 3], axis=0), axis=1).max(initial=0)
     )
+    carry = frames.dock_displacement(source_dock, dock)
+    # the carried start state: the recorded joints, whose pose is the state, not the commanded action
+    start_state = frames.transform_points(carry, parsed.ee_poses[:1, :3, 3])[0]
     if not (cfg.scale_frames or cfg.grow_frames):  # each motion keeps its source frame count
-        _check_motion_reach(parsed, source_dock, dock, limit, cfg.max_step_factor, skill_motion)
+        _check_motion_reach(parsed, start_state, limit, cfg.max_step_factor, skill_motion)
     # the source's action -> observed-state offset per frame: the output state is the new action
     # times the offset of the source frame it stands for
     offsets = frames.invert(parsed.action_poses) @ parsed.ee_poses
-    carry = frames.dock_displacement(source_dock, dock)
     poses, joints, src_frames, out_segs = [], [], [], []
     cursor, q_prev = 0, q_start
     for i, seg in enumerate(segs):
@@ -168,7 +170,7 @@ def generate_actions(
                 offsets=offsets,
                 limit=limit,
                 avoid=_misaligned_count(segs, i, cursor),
-                first=None if i else frames.transform_points(carry, parsed.ee_poses[:1, :3, 3])[0],
+                first=None if i else start_state,
             )
             q = _plan(robot, checker, parsed, seg, q_prev, q_goal, dock, include_start=(i == 0), cfg=cfg, ends=ends)
             poses.append(robot.fk(q, dock))
@@ -185,7 +187,7 @@ def generate_actions(
 
 
 def _check_motion_reach(
-    parsed: ParsedEpisode, source_dock, dock, limit: float, factor: float, skill_motion: dict[int, np.ndarray]
+    parsed: ParsedEpisode, start: np.ndarray, limit: float, factor: float, skill_motion: dict[int, np.ndarray]
 ) -> None:
     """Refuse, before planning, a dock where some motion segment cannot cover the way
     between the states it joins in its frames without a step ``check_steps`` refuses.
@@ -194,8 +196,8 @@ def _check_motion_reach(
     first state, all fixed by the dock and the skills' motions alone (``skill_motion``: per skill's
     source start frame, its world motion ``(4, 4)``; a skill's state is ``M @ o_t``). Its steps sum
     to at least the straight distance, so the largest is at least that over their count: over the
-    limit, every plan is refused after paying for it. limit: the largest state step allowed (m),
-    ``factor`` times the source's largest.
+    limit, every plan is refused after paying for it. start: the carried start state ``(3,)`` world
+    m; limit: the largest state step allowed (m), ``factor`` times the source's largest.
     """
     segs = parsed.segments
     ee = parsed.ee_poses[:, :3, 3]
@@ -209,7 +211,7 @@ def _check_motion_reach(
         if seg.kind != SegmentKind.MOTION or nxt is None or nxt.kind != SegmentKind.SKILL:
             continue
         if i == 0:  # the start is carried with the base; the motion's frames include it
-            a, steps = frames.transform_points(frames.dock_displacement(source_dock, dock), ee[:1])[0], seg.length
+            a, steps = start, seg.length
         elif segs[i - 1].kind == SegmentKind.SKILL:
             a, steps = state(segs[i - 1].stop - 1, segs[i - 1]), seg.length + 1
         else:
@@ -311,21 +313,21 @@ def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start
     the last try is returned and ``check_steps`` refuses the dock.
     """
 
-    def passes(q: np.ndarray) -> bool:
-        return ends.largest_step(robot, dock, seg, q) <= ends.limit + 1e-6
+    def step(q: np.ndarray) -> float:
+        return ends.largest_step(robot, dock, seg, q)
 
-    if passes(q):
+    over = step(q)
+    if over <= ends.limit + 1e-6:
         return q
     start = m = len(q)
-    step = ends.largest_step(robot, dock, seg, q)
     for _ in range(_GROW_TRIES):
-        m = max(m + 1, int(np.ceil(m * step / ends.limit)))
+        m = max(m + 1, int(np.ceil(m * over / ends.limit)))
         q = timing.sample(m, include_start=include_start)
-        step = ends.largest_step(robot, dock, seg, q)
-        if step <= ends.limit + 1e-6 and m != ends.avoid:
+        over = step(q)
+        if over <= ends.limit + 1e-6 and m != ends.avoid:
             while m - 1 > start and m - 1 != ends.avoid:
                 fewer = timing.sample(m - 1, include_start=include_start)
-                if not passes(fewer):
+                if step(fewer) > ends.limit + 1e-6:
                     break
                 m, q = m - 1, fewer
             return q
