@@ -93,17 +93,30 @@ def test_steps_start_pose_and_reachability(augmented):
         assert ok.all(), f"episode {i}: frames {np.nonzero(~ok)[0]} unreachable from {base_pose[i]}"
 
 
-def test_independent_checker_passes(augmented):
-    if not CHECKER.exists():
-        pytest.skip(f"the independent checker is not beside the project ({CHECKER})")
-    name, _, out, _, rep = augmented
-    res = subprocess.run(
-        [sys.executable, str(CHECKER), str(out), "--source", str(DEMOGEN / f"{name}.zarr"), "--report", str(rep)],
-        capture_output=True,
-        text=True,
-    )
-    assert res.returncode == 0, res.stdout[-2000:]
-    assert res.stdout.strip().splitlines()[-1].endswith("failed=0")
+def test_outputs_match_their_report_and_source(augmented):
+    """Each output episode is where the report says, from the source episode and at the dock it
+    names (not the source's), and its segments cover it; where the independent checker is beside
+    the project, it passes too."""
+    name, src, out, report, rep = augmented
+    meta = zarr.open(str(out), "r")["meta"]
+    ends = meta["episode_ends"][:]
+    starts = np.r_[0, ends[:-1]]
+    assert len(report["episodes"]) == len(ends)
+    for i, ep in enumerate(report["episodes"]):
+        assert tuple(ep["frames"]) == (starts[i], ends[i])
+        assert int(meta["source_episode"][i]) == ep["source_episode"]
+        np.testing.assert_allclose(meta["base_pose"][i], ep["dock"], atol=1e-6)
+        moved = meta["base_pose"][i] - src.episode(ep["source_episode"]).base_pose
+        assert np.hypot(*moved[:2]) > 0.01 or abs(moved[2]) > np.deg2rad(1)
+        assert sum(b - a for a, b in (s["output"] for s in ep["segments"])) == ends[i] - starts[i]
+    if CHECKER.exists():
+        res = subprocess.run(
+            [sys.executable, str(CHECKER), str(out), "--source", str(DEMOGEN / f"{name}.zarr"), "--report", str(rep)],
+            capture_output=True,
+            text=True,
+        )
+        assert res.returncode == 0, res.stdout[-2000:]
+        assert res.stdout.strip().splitlines()[-1].endswith("failed=0")
 
 
 def test_automatic_boundaries_match_hand_made(augmented):

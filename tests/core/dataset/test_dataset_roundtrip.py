@@ -67,14 +67,7 @@ def test_output_is_plain_zarr2(name: str, tmp_path: Path) -> None:
     assert attr["gripper"] == {"open": -1.0, "closed": 1.0}
     assert json.loads(json.dumps(attr)) == attr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.zarr"]  # no temp dirs left
-
-
-def test_independent_checker_passes(tmp_path: Path) -> None:
-    if not CHECKER.exists():
-        pytest.skip(f"the independent checker is not beside the project ({CHECKER})")
-    for name in NAMES:
-        out = tmp_path / f"{name}.zarr"
-        copy_dataset(open_dataset(source(name), spec(name)), out)
+    if CHECKER.exists():  # the independent checker of the contract, where it is beside the project
         r = subprocess.run([sys.executable, str(CHECKER), str(out)], capture_output=True, text=True)
         assert r.returncode == 0, r.stdout + r.stderr
         assert r.stdout.strip().splitlines()[-1].endswith("failed=0")
