@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
-from scipy.spatial import cKDTree
 
 from .. import frames
+from .nearest import nearest_within
 from .segments import gripper_events
 
 LABEL_SCENE = 0
@@ -186,8 +186,7 @@ def motion_masks(
         return MotionMasks(moving, labels)
     points0 = xyz[0].astype(np.float64)
     static0 = objects.labels0 != LABEL_ROBOT
-    tree = cKDTree(points0[static0])
-    d, idx = tree.query(xyz.reshape(-1, 3), distance_upper_bound=cfg.static_tol, workers=-1)
+    d, idx = nearest_within(points0[static0], xyz.reshape(-1, 3), cfg.static_tol)
     d, idx = d.reshape(T, N), idx.reshape(T, N)
     moving = ~np.isfinite(d)
     static_labels = objects.labels0[static0]
@@ -198,7 +197,7 @@ def motion_masks(
         obj0 = points0[objects.labels0 == objects.labels[k]]
         carry = ee_poses[a:b] @ frames.invert(ee_poses[a])  # frame a -> frame t, world
         back = frames.transform_points(frames.invert(carry), xyz[a:b])
-        dd, _ = cKDTree(obj0).query(back.reshape(-1, 3), distance_upper_bound=cfg.static_tol, workers=-1)
+        dd, _ = nearest_within(obj0, back.reshape(-1, 3), cfg.static_tol)
         on_obj = np.isfinite(dd).reshape(b - a, N) & moving[a:b]
         labels[a:b][on_obj] = objects.labels[k]
     return MotionMasks(moving, labels.astype(np.uint8))

@@ -22,7 +22,6 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -133,7 +132,7 @@ def _self_pairs(model: RobotModel, joint, link, center, radius) -> np.ndarray:
     """Sphere index pairs (P, 2) to test for self-collision (see the module docstring)."""
     parents = list(model.pin_model.parents)
     disabled = _srdf_disabled(model)
-    world = _joint_poses(model, model.neutral[None])[0]
+    world = model.joint_poses(model.neutral[None])[0]
     wc = np.einsum("sab,sb->sa", world[joint, :3, :3], center) + world[joint, :3, 3]
     pairs = []
     links = sorted(set(link.tolist()))
@@ -169,16 +168,6 @@ def sphere_model(model: RobotModel) -> SphereModel:
     center, radius = np.concatenate(centers), np.concatenate(radii)
     pairs = _self_pairs(model, joint, link, center, radius)
     return SphereModel(tuple(model.link_names), joint, link, center, radius, pairs)
-
-
-def _joint_poses(model: RobotModel, qs: np.ndarray) -> np.ndarray:
-    """(K, njoints, 4, 4) ``origin_T_joint`` for configurations ``qs`` (K, dof) (index 0 = identity)."""
-    m, d = model.pin_model, model.data
-    fk, mats = pin.forwardKinematics, []
-    for q in qs:
-        fk(m, d, q)
-        mats.extend([M.homogeneous for M in d.oMi.tolist()])
-    return np.array(mats).reshape(len(qs), m.njoints, 4, 4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,9 +273,9 @@ class CollisionChecker:
 
     def sphere_centers(self, qs) -> np.ndarray:
         """World sphere centres (K, S, 3) float64 m for configurations ``qs`` (K, dof) rad."""
-        H = self.world_T_origin @ _joint_poses(self.model, np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof))
+        H = self.world_T_origin @ self.model.joint_poses(np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof))
         H = H[:, self.spheres.joint]
-        return np.einsum("ksab,sb->ksa", H[:, :, :3, :3], self.spheres.center) + H[:, :, :3, 3]
+        return (H[:, :, :3, :3] @ self.spheres.center[:, :, None])[..., 0] + H[:, :, :3, 3]
 
     def _scene_gap(self, c: np.ndarray, bound: float = np.inf) -> np.ndarray:
         """(K, S_moving) distance from moving spheres to the nearest scene point minus r + margin."""

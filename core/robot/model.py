@@ -27,6 +27,8 @@ import pinocchio as pin
 from scipy.linalg import lapack
 
 from .. import frames
+from . import chain_ik
+from .batch_fk import BatchFK
 
 #: Panda "ready" pose (the SRDF's default group state), rad.
 PANDA_HOME = (0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398)
@@ -167,6 +169,14 @@ class RobotModel:
         geom_frames = {g.parentFrame for g in (*coll.geometryObjects, *vis.geometryObjects)}
         self.link_fids = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY and i in geom_frames]
         self.link_names = [model.frames[i].name for i in self.link_fids]
+        self._batch = BatchFK.of(model)
+        ee = model.frames[self.ee_fid]
+        #: the compiled solver's chain (None: a joint type it lacks; pinocchio solves then)
+        self._chain = (
+            None
+            if self._batch is None
+            else chain_ik.pack(self._batch, ee.parentJoint, ee.placement.homogeneous, self.lower, self.upper)
+        )
 
     def _home(self, cfg: RobotConfig) -> np.ndarray:
         if cfg.home is not None:
@@ -201,18 +211,37 @@ class RobotModel:
             raise ValueError(f"q must be (dof,) or (F, dof) with dof={self.dof}, got {q.shape}")
         return q2, single
 
+    def joint_poses(self, q) -> np.ndarray:
+        """``origin_T_joint`` of every joint (index 0: the model origin).
+
+        q: (F, dof) rad. Returns (F, njoints, 4, 4) float64 in the model frame (no dock).
+        """
+        q2, _ = self._check_q(q)
+        if self._batch is not None:
+            return self._batch.joint_poses(q2)
+        m, d = self.pin_model, self.data
+        mats = []
+        for qi in q2:
+            pin.forwardKinematics(m, d, qi)
+            mats.extend([M.homogeneous for M in d.oMi.tolist()])
+        return np.array(mats).reshape(len(q2), m.njoints, 4, 4)
+
+    def _frame_poses(self, q, fids: list[int], dock) -> tuple[np.ndarray, bool]:
+        """World poses ``(F, len(fids), 4, 4)`` of frames ``fids`` for q (dof,) or (F, dof) rad."""
+        q2, single = self._check_q(q)
+        m = self.pin_model
+        parent = [m.frames[f].parentJoint for f in fids]
+        local = np.stack([m.frames[f].placement.homogeneous for f in fids])
+        out = self.world_T_origin(dock) @ (self.joint_poses(q2)[:, parent] @ local)
+        return out, single
+
     def fk(self, q, dock=(0.0, 0.0, 0.0)) -> np.ndarray:
         """World end-effector poses ``world_T_ee``.
 
         q: (dof,) or (F, dof) rad; dock: (3,). Returns (4, 4) or (F, 4, 4) float64.
         """
-        q2, single = self._check_q(q)
-        m, d, fid = self.pin_model, self.data, self.ee_fid
-        out = np.empty((len(q2), 4, 4))
-        for i, qi in enumerate(q2):
-            pin.forwardKinematics(m, d, qi)
-            out[i] = pin.updateFramePlacement(m, d, fid).homogeneous
-        out = self.world_T_origin(dock) @ out @ self.tcp_T_ee
+        out, single = self._frame_poses(q, [self.ee_fid], dock)
+        out = out[:, 0] @ self.tcp_T_ee
         return out[0] if single else out
 
     def link_poses(self, q, dock=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -220,14 +249,7 @@ class RobotModel:
 
         q: (F, dof) or (dof,) rad. Returns (F, L, 4, 4) (or (L, 4, 4)) float64 ``world_T_link``.
         """
-        q2, single = self._check_q(q)
-        m, d, fids = self.pin_model, self.data, self.link_fids
-        out = np.empty((len(q2), len(fids), 4, 4))
-        for i, qi in enumerate(q2):
-            pin.framesForwardKinematics(m, d, qi)
-            for k, f in enumerate(fids):
-                out[i, k] = d.oMf[f].homogeneous
-        out = self.world_T_origin(dock) @ out
+        out, single = self._frame_poses(q, self.link_fids, dock)
         return out[0] if single else out
 
     # ------------------------------------------------------------------------ IK
@@ -235,15 +257,19 @@ class RobotModel:
         """World ``world_T_ee`` (..., 4, 4) -> ``origin_T_tcp`` (..., 4, 4) in the model frame."""
         return frames.invert(self.world_T_origin(dock)) @ np.asarray(targets, dtype=np.float64) @ self.ee_T_tcp
 
-    def _target_se3(self, target, dock) -> pin.SE3:
-        """One world ``world_T_ee`` (4, 4) as the solver's model-frame SE(3) target."""
-        T = self._model_targets(target, dock)
-        return pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+    def _solve(self, target: np.ndarray, q: np.ndarray, iters: int, tol: tuple[float, float], pull: float):
+        """Levenberg-Marquardt on the local SE(3) log error towards ``target`` (4, 4) (model frame,
+        ``origin_T_tcp``); returns (q, pos_err, rot_err, ok).
 
-    def _solve(self, T: pin.SE3, q: np.ndarray, iters: int, tol: tuple[float, float], pull: float):
-        """Levenberg-Marquardt on the local SE(3) log error; returns (q, pos_err, rot_err, ok).
-
-        ``pull`` > 0 adds a null-space pull towards ``neutral`` (cold solves)."""
+        ``pull`` > 0 adds a null-space pull towards ``neutral`` (cold solves). Compiled
+        (:mod:`.chain_ik`) where the chain's joints allow, else the same steps through pinocchio."""
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        if self._chain is not None:
+            qs, pe, re, ok = chain_ik.solve(
+                self._chain, np.ascontiguousarray(target), q, iters, tol[0], tol[1], pull, self.neutral
+            )
+            return qs, float(pe), float(re), bool(ok)
+        T = pin.SE3(target[:3, :3].copy(), target[:3, 3].copy())
         m, d, fid = self.pin_model, self.data, self.ee_fid
         lo, hi, ptol, rtol = self.lower, self.upper, tol[0], tol[1]
         fk, upd, log6, jac, posv = (
@@ -294,7 +320,7 @@ class RobotModel:
         Starts from q0, then from ``restarts`` random configurations (``seed``-ed) if it fails.
         Joint limits are enforced by clipping plus a null-space pull to ``neutral``.
         """
-        T = self._target_se3(target, dock)
+        T = self._model_targets(target, dock)
         q = self.neutral.copy() if q0 is None else np.clip(np.asarray(q0, dtype=np.float64), self.lower, self.upper)
         rng = np.random.default_rng(seed)
         best = None
@@ -333,16 +359,20 @@ class RobotModel:
         if F == 0:
             return qs, ok
         first = self.ik(targets[0], dock, q0, pos_tol=pos_tol, rot_tol=rot_tol)
+        if self._chain is not None:
+            qs, ok = chain_ik.track_trajectory(
+                self._chain, np.ascontiguousarray(Ts), first.q, first.ok, max_iters, pos_tol, rot_tol, self.neutral
+            )
+            return qs, ok
         qs[0], ok[0] = first.q, first.ok
-        tol, lo, hi, SE3 = (pos_tol, rot_tol), self.lower, self.upper, pin.SE3
+        tol, lo, hi = (pos_tol, rot_tol), self.lower, self.upper
         for t in range(1, F):
             guess = qs[t - 1]
             if t >= 2 and ok[t - 1] and ok[t - 2]:  # first-order extrapolation
                 guess = np.minimum(np.maximum(2.0 * qs[t - 1] - qs[t - 2], lo), hi)
-            T = SE3(Ts[t, :3, :3], Ts[t, :3, 3])
-            q, _, _, good = self._solve(T, guess, max_iters, tol, 0.0)
+            q, _, _, good = self._solve(Ts[t], guess, max_iters, tol, 0.0)
             if not good:
-                q, _, _, good = self._solve(T, qs[t - 1], 100, tol, 0.02)
+                q, _, _, good = self._solve(Ts[t], qs[t - 1], 100, tol, 0.02)
             qs[t], ok[t] = q, good
         return qs, ok
 
@@ -352,7 +382,7 @@ class RobotModel:
         """The configuration nearest ``q0`` (dof,) rad that reaches ``target`` (4, 4) world_T_ee at
         ``dock``: Levenberg-Marquardt from ``q0`` with no pull towards ``neutral`` and no restarts,
         as a pose controller's IK follows a moving target from the arm's current joints."""
-        T = self._target_se3(target, dock)
+        T = self._model_targets(target, dock)
         q0 = np.clip(np.asarray(q0, dtype=np.float64), self.lower, self.upper)
         q, pe, re, ok = self._solve(T, q0, max_iters, (pos_tol, rot_tol), 0.0)
         return IKResult(q.copy(), ok, pe, re)

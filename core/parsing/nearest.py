@@ -1,0 +1,92 @@
+"""Exact nearest reference point within a radius, for many query points (compiled, numba).
+
+Parsing asks, for every point of every frame (about 10^5 points), whether a static frame-0 point
+lies within a few millimetres and which one is nearest. A kd-tree answers one query at a time
+through its traversal; with the radius known, a uniform grid of cells one radius wide bounds each
+query's candidates to its 27 neighbouring cells, which is a few distance computations per point.
+The answer is the kd-tree's: the nearest point within the radius (ties to the lowest index), or
+none.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: beyond this many cells (a scene metres wide at a millimetre radius) the grid's memory outweighs
+#: its speed, and the kd-tree answers instead
+MAX_CELLS = 1 << 22
+
+
+@numba.njit(cache=True, nogil=True)
+def _cells(ref: np.ndarray, lo: np.ndarray, radius: float, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference indices sorted by cell ``(R,)`` and each cell's first position ``(C + 1,)``."""
+    n = ref.shape[0]
+    key = np.empty(n, np.int64)
+    for i in range(n):
+        c0 = int((ref[i, 0] - lo[0]) / radius)
+        c1 = int((ref[i, 1] - lo[1]) / radius)
+        c2 = int((ref[i, 2] - lo[2]) / radius)
+        key[i] = (c0 * dims[1] + c1) * dims[2] + c2
+    order = np.argsort(key, kind="mergesort")
+    start = np.zeros(dims[0] * dims[1] * dims[2] + 1, np.int64)
+    for i in range(n):
+        start[key[i] + 1] += 1
+    for c in range(len(start) - 1):
+        start[c + 1] += start[c]
+    return order, start
+
+
+@numba.njit(cache=True, nogil=True)
+def _query(ref, query, lo, radius, dims, order, start) -> tuple[np.ndarray, np.ndarray]:
+    m, n = query.shape[0], ref.shape[0]
+    dist = np.full(m, np.inf)
+    idx = np.full(m, n, np.int64)
+    r2 = radius * radius
+    for j in range(m):
+        x, y, z = query[j, 0], query[j, 1], query[j, 2]
+        f0, f1, f2 = (x - lo[0]) / radius, (y - lo[1]) / radius, (z - lo[2]) / radius
+        if not (f0 >= 0 and f1 >= 0 and f2 >= 0 and f0 < dims[0] and f1 < dims[1] and f2 < dims[2]):
+            continue  # outside the padded box (or not finite): nothing within the radius
+        c0, c1, c2 = int(f0), int(f1), int(f2)
+        best, bi = r2, n
+        for a in range(max(c0 - 1, 0), min(c0 + 2, dims[0])):
+            for b in range(max(c1 - 1, 0), min(c1 + 2, dims[1])):
+                row = (a * dims[1] + b) * dims[2]
+                for c in range(max(c2 - 1, 0), min(c2 + 2, dims[2])):
+                    for k in range(start[row + c], start[row + c + 1]):
+                        i = order[k]
+                        dx, dy, dz = ref[i, 0] - x, ref[i, 1] - y, ref[i, 2] - z
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 < best or (d2 == best and i < bi):
+                            best, bi = d2, i
+        if bi < n:
+            dist[j], idx[j] = np.sqrt(best), bi
+    return dist, idx
+
+
+def nearest_within(ref: np.ndarray, query: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each query point, the nearest reference point no farther than ``radius``.
+
+    ref ``(R, 3)`` and query ``(Q, 3)``: float, the same frame and units (m); radius > 0.
+    Returns distance ``(Q,) float64`` (inf where none is within the radius, or the query point is not
+    finite) and index ``(Q,) int64`` into ref (``R`` where none), as
+    ``scipy.spatial.cKDTree.query(query, distance_upper_bound=radius)`` answers for finite points.
+    """
+    if radius <= 0:
+        raise ValueError(f"radius must be positive, got {radius}")
+    ref = np.ascontiguousarray(ref, dtype=np.float64).reshape(-1, 3)
+    query = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)
+    if len(ref) == 0:
+        return np.full(len(query), np.inf), np.zeros(len(query), np.int64)
+    # one empty cell of padding on every side, so a query's neighbourhood never leaves the grid
+    lo = ref.min(axis=0) - radius
+    dims = (np.floor((ref.max(axis=0) + radius - lo) / radius) + 1).astype(np.int64)
+    if np.prod(dims.astype(np.float64)) > MAX_CELLS:
+        d, i = np.full(len(query), np.inf), np.full(len(query), len(ref), np.int64)
+        fin = np.isfinite(query).all(axis=1)
+        d[fin], i[fin] = cKDTree(ref).query(query[fin], distance_upper_bound=radius)
+        return d, i
+    order, start = _cells(ref, lo, float(radius), dims)
+    return _query(ref, query, lo, float(radius), dims, order, start)
