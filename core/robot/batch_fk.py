@@ -16,9 +16,6 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-#: numba options of the compiled kinematics (cached on disk: compiling takes seconds)
-JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
-
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
@@ -34,7 +31,7 @@ def _joint_kind(joint) -> tuple[str, np.ndarray] | None:
     return None
 
 
-@numba.njit(**JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def mul4(A, B, out):
     """``out = A @ B`` for (4, 4) matrices."""
     for i in range(4):
@@ -45,7 +42,7 @@ def mul4(A, B, out):
             out[i, k] = s
 
 
-@numba.njit(**JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def joint_poses_into(q, parents, placements, revolute, axes, idx_q, H):
     """``H (J, 4, 4)``: origin_T_joint of joints 0..J-1 (the model's 1..J; ``parents[j] == -1``: the
     origin) for configuration ``q (nq,)``."""
@@ -75,7 +72,7 @@ def joint_poses_into(q, parents, placements, revolute, axes, idx_q, H):
             mul4(H[parents[j]], local, H[j])
 
 
-@numba.njit(**JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _batch(qs, parents, placements, revolute, axes, idx_q):
     H = np.empty((qs.shape[0], len(parents) + 1, 4, 4))
     for k in range(qs.shape[0]):

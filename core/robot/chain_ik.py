@@ -19,12 +19,11 @@ import math
 import numba
 import numpy as np
 
-from .batch_fk import JIT as _JIT
 from .batch_fk import joint_poses_into as _joint_poses
 from .batch_fk import mul4 as _mul
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _log3(R):
     """Rotation vector ``(3,)`` of rotation matrix ``R``."""
     vx, vy, vz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
@@ -55,7 +54,7 @@ def _log3(R):
     return theta * a
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _log6(R, p):
     """SE(3) log ``(6,)`` (linear, angular) of rotation ``R (3, 3)`` and translation ``p (3,)``."""
     w = _log3(R)
@@ -76,7 +75,7 @@ def _log6(R, p):
     return out
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cho_solve6(A, b):
     """``x`` with ``A x = b`` for a symmetric positive definite ``A (6, 6)`` (Cholesky, as ``dposv``)."""
     L = np.zeros((6, 6))
@@ -101,7 +100,7 @@ def _cho_solve6(A, b):
     return x
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _jacobian(H, cur, axes, revolute, idx_q, on_chain, Jac):
     """Frame Jacobian ``Jac (6, nq)`` at the end effector ``cur (4, 4)``, in its own frame (pinocchio's
     LOCAL; linear rows first): world columns ``(a x (p_ee - p_j), a)`` rotated by ``R_ee^T``."""
@@ -124,7 +123,7 @@ def _jacobian(H, cur, axes, revolute, idx_q, on_chain, Jac):
             Jac[3 + r, col] = cur[0, r] * ang[0] + cur[1, r] * ang[1] + cur[2, r] * ang[2]
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _lm_step(Jac, err, lam, q, pull, neutral):
     """``J^T (J J^T + lam I)^-1 err``, plus the null-space pull ``pull (neutral - q)`` when pull > 0."""
     nq = len(q)
@@ -143,7 +142,7 @@ def _lm_step(Jac, err, lam, q, pull, neutral):
     return dq
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def solve(chain, target, q, iters, ptol, rtol, pull, neutral):
     """Levenberg-Marquardt from ``q (nq,)`` towards ``target (4, 4)`` (model frame, the ee frame);
     returns ``(q, pos_err m, rot_err rad, ok)``. ``chain``: see :func:`pack`."""
@@ -174,7 +173,7 @@ def solve(chain, target, q, iters, ptol, rtol, pull, neutral):
     return q, pe, re, False
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def track_trajectory(chain, targets, q_first, ok_first, iters, ptol, rtol, neutral):
     """Frames 1.. of a trajectory ``targets (F, 4, 4)`` from frame 0's solution ``q_first (nq,)``:
     each frame starts from the previous one's (extrapolated to first order when the two before it
