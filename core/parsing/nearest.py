@@ -39,29 +39,57 @@ def _cells(ref: np.ndarray, lo: np.ndarray, radius: float, dims: np.ndarray) -> 
 
 
 @numba.njit(cache=True, nogil=True)
-def _query(ref, query, lo, radius, dims, order, start) -> tuple[np.ndarray, np.ndarray]:
-    m, n = query.shape[0], ref.shape[0]
+def _neighbourhoods(ref, dims, order, start):
+    """Per cell, the reference points of its 27 neighbouring cells: first position ``(C + 1,)``,
+    their indices and their coordinates (gathered so that a query reads them in a row)."""
+    ncell = dims[0] * dims[1] * dims[2]
+    count = np.zeros(ncell + 1, np.int64)
+    for a in range(dims[0]):
+        for b in range(dims[1]):
+            for c in range(dims[2]):
+                n = 0
+                for u in range(max(a - 1, 0), min(a + 2, dims[0])):
+                    for v in range(max(b - 1, 0), min(b + 2, dims[1])):
+                        row = (u * dims[1] + v) * dims[2]
+                        n += start[row + min(c + 2, dims[2])] - start[row + max(c - 1, 0)]
+                count[(a * dims[1] + b) * dims[2] + c + 1] = n
+    for i in range(ncell):
+        count[i + 1] += count[i]
+    idx = np.empty(count[ncell], np.int64)
+    xyz = np.empty((count[ncell], 3))
+    for a in range(dims[0]):
+        for b in range(dims[1]):
+            for c in range(dims[2]):
+                k = count[(a * dims[1] + b) * dims[2] + c]
+                for u in range(max(a - 1, 0), min(a + 2, dims[0])):
+                    for v in range(max(b - 1, 0), min(b + 2, dims[1])):
+                        row = (u * dims[1] + v) * dims[2]
+                        for m in range(start[row + max(c - 1, 0)], start[row + min(c + 2, dims[2])]):
+                            idx[k] = order[m]
+                            xyz[k] = ref[order[m]]
+                            k += 1
+    return count, idx, xyz
+
+
+@numba.njit(cache=True, nogil=True)
+def _query(query, n_ref, lo, radius, dims, first, cand_idx, cand_xyz) -> tuple[np.ndarray, np.ndarray]:
+    m = query.shape[0]
     dist = np.full(m, np.inf)
-    idx = np.full(m, n, np.int64)
+    idx = np.full(m, n_ref, np.int64)
     r2 = radius * radius
     for j in range(m):
         x, y, z = query[j, 0], query[j, 1], query[j, 2]
         f0, f1, f2 = (x - lo[0]) / radius, (y - lo[1]) / radius, (z - lo[2]) / radius
         if not (f0 >= 0 and f1 >= 0 and f2 >= 0 and f0 < dims[0] and f1 < dims[1] and f2 < dims[2]):
             continue  # outside the padded box (or not finite): nothing within the radius
-        c0, c1, c2 = int(f0), int(f1), int(f2)
-        best, bi = r2, n
-        for a in range(max(c0 - 1, 0), min(c0 + 2, dims[0])):
-            for b in range(max(c1 - 1, 0), min(c1 + 2, dims[1])):
-                row = (a * dims[1] + b) * dims[2]
-                for c in range(max(c2 - 1, 0), min(c2 + 2, dims[2])):
-                    for k in range(start[row + c], start[row + c + 1]):
-                        i = order[k]
-                        dx, dy, dz = ref[i, 0] - x, ref[i, 1] - y, ref[i, 2] - z
-                        d2 = dx * dx + dy * dy + dz * dz
-                        if d2 < best or (d2 == best and i < bi):
-                            best, bi = d2, i
-        if bi < n:
+        cell = (int(f0) * dims[1] + int(f1)) * dims[2] + int(f2)
+        best, bi = r2, n_ref
+        for k in range(first[cell], first[cell + 1]):
+            dx, dy, dz = cand_xyz[k, 0] - x, cand_xyz[k, 1] - y, cand_xyz[k, 2] - z
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best or (d2 == best and cand_idx[k] < bi):
+                best, bi = d2, cand_idx[k]
+        if bi < n_ref:
             dist[j], idx[j] = np.sqrt(best), bi
     return dist, idx
 
@@ -89,4 +117,5 @@ def nearest_within(ref: np.ndarray, query: np.ndarray, radius: float) -> tuple[n
         d[fin], i[fin] = cKDTree(ref).query(query[fin], distance_upper_bound=radius)
         return d, i
     order, start = _cells(ref, lo, float(radius), dims)
-    return _query(ref, query, lo, float(radius), dims, order, start)
+    first, cand_idx, cand_xyz = _neighbourhoods(ref, dims, order, start)
+    return _query(query, len(ref), lo, float(radius), dims, first, cand_idx, cand_xyz)
