@@ -36,14 +36,17 @@ def _success(info: dict) -> bool:
 def run_expert_episode(
     env, task: str, observer: Observer, seed: int, dock, max_steps: int, tail: int = 5, expert: str = STEPWISE
 ) -> dict:
-    """One expert episode. Returns ``{frames: {key: (T, ...) arrays}, success: bool, first_success: int | None}``.
+    """One expert episode. Returns ``{frames: {key: (T, ...) arrays}, success: bool, first_success: int | None,
+    solved_at_reset: bool}``; a scene the task counts as solved at its reset is not played (no frames).
 
     frames keys: point_cloud ``(T, N, C) f32`` world, point_label ``(T, N) u8``, state
     ``(T, Ds) f32``, joint_pos ``(T, 7) f32``, action ``(T, Da) f32`` world targets.
     expert: the scripted expert's approach style (:data:`expert.STYLES`).
     """
     attrs = observer.attrs
-    obs, _ = reset(env, seed, dock)
+    obs, info = reset(env, seed, dock)
+    if _success(info):  # e.g. PickCube's goal drawn where the cube already lies: nothing to demonstrate
+        return {"frames": {}, "success": False, "first_success": None, "solved_at_reset": True}
     scripted = ScriptedExpert(env, task, expert, seed)
     keys = ("point_cloud", "point_label", "state", "joint_pos", "action")
     rows: dict[str, list] = {k: [] for k in keys}
@@ -61,7 +64,8 @@ def run_expert_episode(
             first = t
         if first is not None and t >= first + tail:
             break
-    return {"frames": {k: np.stack(v) for k, v in rows.items()}, "success": first is not None, "first_success": first}
+    frames = {k: np.stack(v) for k, v in rows.items()}
+    return {"frames": frames, "success": first is not None, "first_success": first, "solved_at_reset": False}
 
 
 def record(
@@ -88,8 +92,9 @@ def record(
     ``max_attempts``, default ``2 * episodes + 4``). ``meta/env_seed`` keeps each episode's
     seed, ``meta/base_pose`` the dock. env: reuse a dock env of ``task`` (its camera and
     observation mode then apply; ``camera`` and ``rgb`` must agree with them). expert: the
-    scripted expert's style (stepwise, continuous, teleop). Returns a
-    summary dict (seeds kept / failed, frames, seconds).
+    scripted expert's style (stepwise, continuous, teleop). A seed whose scene is solved at its reset
+    demonstrates nothing and is passed over. Returns a summary dict (seeds kept / failed / solved at
+    reset, frames, seconds).
     """
     spec = task_spec(task)
     if episodes < 1 or num_points < 1:
@@ -103,11 +108,14 @@ def record(
     try:
         attrs = contract_attrs(spec, camera_params(env), rotation)
         observer = Observer(env, attrs, num_points, workspace, rgb)
-        kept, failed, lengths = [], [], []
+        kept, failed, solved, lengths = [], [], [], []
         limit = max_attempts if max_attempts is not None else 2 * episodes + 4
         with DatasetWriter(out, attrs, overwrite=overwrite) as writer:
             for s in range(seed, seed + limit):
                 ep = run_expert_episode(env, task, observer, s, dock, spec.max_steps, tail, expert)
+                if ep["solved_at_reset"]:
+                    solved.append(s)
+                    continue
                 if not ep["success"]:
                     failed.append(s)
                     continue
@@ -148,6 +156,7 @@ def record(
         "dock": list(dock),
         "seeds": kept,
         "failed_seeds": failed,
+        "solved_at_reset_seeds": solved,
         "frames": lengths,
         "seconds": round(time.perf_counter() - t0, 2),
         "complete": len(kept) == episodes,

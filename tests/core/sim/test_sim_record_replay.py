@@ -74,6 +74,14 @@ def test_recorded_dataset_follows_the_contract(recorded, env):
         assert res.returncode == 0, res.stdout[-2000:]
 
 
+def test_a_scene_solved_at_reset_is_passed_over(env, tmp_path):
+    # PickCube's seed 8 draws its goal where the cube already lies: the task counts as solved
+    # before the expert moves, so the demo would show no manipulation
+    summary = record(TASK, 1, 8, tmp_path / "s8.zarr", env=env)
+    assert summary["solved_at_reset_seeds"] == [8] and summary["seeds"] == [9] and summary["complete"]
+    np.testing.assert_array_equal(open_dataset(tmp_path / "s8.zarr").env_seeds, [9])
+
+
 def test_source_replay_succeeds_and_matches(recorded, env, tmp_path):
     out, _ = recorded
     rep = replay(out, TASK, tmp_path / "r.json", env=env)
