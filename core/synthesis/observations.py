@@ -37,6 +37,7 @@ from ..parsing.objects import LABEL_ROBOT
 from ..parsing.parse import ParsedEpisode
 from ..vocabulary import RobotPoints, SegmentKind
 from .actions import GeneratedActions
+from .point_moves import move_points
 from .robot_points import render_robot_points
 
 
@@ -210,11 +211,6 @@ def synthesize(
         # arm points move with their links in every frame (the hand's own motion is ~0 in skills).
         arm = parsed.masks.moving[src] & (labels == LABEL_ROBOT)
         moving |= arm
-    # Only the moving points change: gather them instead of transforming (and then
-    # discarding) every point of every frame.
-    f, n = np.nonzero(moving)
-    xyz = pc[f, n, :3].astype(np.float64)  # (M, 3)
-    moved = np.einsum("mij,mj->mi", dT[f, :3, :3], xyz) + dT[f, :3, 3]
     new_ee = dT @ parsed.ee_poses[src]
     joint_pos = None
     if linkwise:
@@ -222,10 +218,14 @@ def synthesize(
     if mode == RobotPoints.LINKWISE:
         assert joint_pos is not None
         ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)(np.arange(len(src)))
-        sel = arm[f, n]  # held objects follow the hand
-        if sel.any():
-            moved[sel] = _linkwise_points(robot, episode.joint_pos[src], joint_pos, source_dock, dock, f[sel], xyz[sel])
-    pc[f, n, :3] = moved.astype(np.float32)
+        fa, na = np.nonzero(arm)  # the arm's points move with their links, held objects with the hand
+        xyz = pc[fa, na, :3].astype(np.float64)
+        move_points(pc, moving & ~arm, dT)
+        if len(fa):
+            moved = _linkwise_points(robot, episode.joint_pos[src], joint_pos, source_dock, dock, fa, xyz)
+            pc[fa, na, :3] = moved.astype(np.float32)
+    else:
+        move_points(pc, moving, dT)
     if object_motion is not None:
         paths = _object_paths(parsed, src, dT, fixed, object_motion)
         resting = ~parsed.masks.moving[src]
