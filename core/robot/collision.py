@@ -21,6 +21,7 @@ import functools
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
@@ -381,19 +382,30 @@ class CollisionChecker:
         return bool(col.any())
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _in_spheres(points, centres, r2, lo, hi):
+    inside = np.zeros(len(points), dtype=np.bool_)
+    for i in range(len(points)):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        if x < lo[0] or y < lo[1] or z < lo[2] or x > hi[0] or y > hi[1] or z > hi[2]:
+            continue  # outside every sphere's box
+        for k in range(len(centres)):
+            dx, dy, dz = centres[k, 0] - x, centres[k, 1] - y, centres[k, 2] - z
+            if dx * dx + dy * dy + dz * dz <= r2[k]:
+                inside[i] = True
+                break
+    return inside
+
+
 def points_in_spheres(points: np.ndarray, centres: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Which points lie inside any sphere of any frame.
 
     points ``(N, 3)``; centres ``(F, S, 3)`` world m; radius ``(S,)`` m. Returns ``(N,) bool``.
-    One ball query per sphere on a kd-tree of the points (C loops, no distance matrix).
+    One compiled pass over the points; those outside the spheres' common box are skipped unchecked.
     """
-    inside = np.zeros(len(points), dtype=bool)
-    if not len(points):
-        return inside
-    hits = cKDTree(points).query_ball_point(
-        centres.reshape(-1, 3), r=np.tile(radius, len(centres)), return_sorted=False
-    )
-    idx = [h for h in hits if h]
-    if idx:
-        inside[np.unique(np.concatenate(idx))] = True
-    return inside
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    if not len(points) or not centres.size:
+        return np.zeros(len(points), dtype=bool)
+    c = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
+    r = np.tile(np.asarray(radius, dtype=np.float64), len(c) // len(radius))
+    return _in_spheres(points, c, r * r, (c - r[:, None]).min(axis=0), (c + r[:, None]).max(axis=0))

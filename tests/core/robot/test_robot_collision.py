@@ -5,7 +5,7 @@ import pinocchio as pin
 import pytest
 from dockanywhere.core import frames
 from dockanywhere.core.robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles, sphere_model
-from dockanywhere.core.robot.collision import _link_points
+from dockanywhere.core.robot.collision import _link_points, points_in_spheres
 
 FOLDED = np.array([0.0, 0.0, 0.0, -3.0, 0.0, 0.5, 0.785])  # hand folded back onto link1
 
@@ -113,3 +113,16 @@ def test_base_in_collision(robot):
     raised = RobotModel.from_config(RobotConfig(mount=(0, 0, 0.4, 0, 0, 0)))
     column = SceneObstacles.from_points(_ball(frames.se2_matrix(dock)[:3, 3] + [0, 0, 0.2], r=0.03))
     assert CollisionChecker(raised, dock, column).base_in_collision()
+
+
+def test_points_in_spheres_of_a_swept_arm(robot):
+    checker = CollisionChecker(robot, (0.0, 0.0, 0.0))
+    rng = np.random.default_rng(3)
+    qs = robot.neutral + rng.normal(scale=0.3, size=(20, robot.dof))
+    centres, radius = checker.sphere_centers(qs), checker.spheres.radius + 0.02
+    points = rng.uniform([-0.3, -0.6, 0.0], [0.9, 0.6, 1.2], (3000, 3))
+    d = np.linalg.norm(points[:, None, None] - centres[None], axis=-1)  # (N, F, S)
+    want = (d <= radius).any(axis=(1, 2))
+    assert 50 < want.sum() < 2900  # the arm sweeps through some of the box, not all of it
+    np.testing.assert_array_equal(points_in_spheres(points, centres, radius), want)
+    assert not points_in_spheres(np.zeros((0, 3)), centres, radius).any()
