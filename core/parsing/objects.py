@@ -24,7 +24,7 @@ import numpy as np
 import open3d as o3d
 
 from .. import frames
-from .nearest import nearest_within
+from ..neighbours import nearest_within
 from .segments import gripper_events
 
 LABEL_SCENE = 0

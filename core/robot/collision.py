@@ -27,6 +27,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from .. import frames
+from ..neighbours import Grid
 from .model import RobotModel
 
 
@@ -217,6 +218,38 @@ class SceneObstacles:
         return np.isin(self.labels, np.asarray(list(labels), dtype=np.int64))
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _centres(H, world, joint, centre):
+    """``(K, S, 3)`` world sphere centres: ``world @ H[k, joint[s]] @ centre[s]`` (H: origin_T_joint)."""
+    K, S = H.shape[0], len(joint)
+    out = np.empty((K, S, 3))
+    A = np.empty((4, 4))
+    for k in range(K):
+        for s in range(S):
+            Hj = H[k, joint[s]]
+            for i in range(3):
+                for m in range(4):
+                    A[i, m] = world[i, 0] * Hj[0, m] + world[i, 1] * Hj[1, m] + world[i, 2] * Hj[2, m]
+                A[i, 3] += world[i, 3]
+                out[k, s, i] = A[i, 0] * centre[s, 0] + A[i, 1] * centre[s, 1] + A[i, 2] * centre[s, 2] + A[i, 3]
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pairs_clear(c, pi, pj, rsum):
+    """``(K,) bool``: every paired sphere distance minus the radii sum is positive."""
+    out = np.ones(c.shape[0], dtype=np.bool_)
+    for k in range(c.shape[0]):
+        for p in range(len(pi)):
+            dx = c[k, pi[p], 0] - c[k, pj[p], 0]
+            dy = c[k, pi[p], 1] - c[k, pj[p], 1]
+            dz = c[k, pi[p], 2] - c[k, pj[p], 2]
+            if not np.sqrt(dx * dx + dy * dy + dz * dz) - rsum[p] > 0.0:
+                out[k] = False
+                break
+    return out
+
+
 class _Broadphase:
     """Coarse occupancy grid of scene points dilated by ``reach`` m: a sphere centre in an empty
     cell cannot be within ``reach`` of any point, so only centres in full cells go to the kd-tree."""
@@ -270,13 +303,16 @@ class CollisionChecker:
     def _set_scene(self, scene: SceneObstacles | None) -> None:
         self.scene = scene
         self._reach = float(self.spheres.radius[self.spheres.moving].max()) + self.margin + 1e-6
-        self._broad = _Broadphase(scene.points, self._reach) if scene is not None and scene.tree is not None else None
+        has = scene is not None and scene.tree is not None
+        # the compiled test of valid_batch; the broadphase and kd-tree answer the rest (and when the
+        # scene is too wide for a grid)
+        self._grid = Grid.build(scene.points, self._reach) if has else None
+        self._broad = _Broadphase(scene.points, self._reach) if has else None
 
     def sphere_centers(self, qs) -> np.ndarray:
         """World sphere centres (K, S, 3) float64 m for configurations ``qs`` (K, dof) rad."""
-        H = self.world_T_origin @ self.model.joint_poses(np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof))
-        H = H[:, self.spheres.joint]
-        return (H[:, :, :3, :3] @ self.spheres.center[:, :, None])[..., 0] + H[:, :, :3, 3]
+        H = self.model.joint_poses(np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof))
+        return _centres(H, self.world_T_origin, self.spheres.joint, self.spheres.center)
 
     def _scene_gap(self, c: np.ndarray, bound: float = np.inf) -> np.ndarray:
         """(K, S_moving) distance from moving spheres to the nearest scene point minus r + margin."""
@@ -299,8 +335,12 @@ class CollisionChecker:
         qs = np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof)
         lim = np.all((qs >= self.model.lower - 1e-9) & (qs <= self.model.upper + 1e-9), axis=1)
         c = self.sphere_centers(qs)
-        ok = lim & np.all(self._self_gap(c) > 0.0, axis=1)
-        return ok & np.all(self._scene_gap(c, self._reach) > 0.0, axis=1)
+        ok = lim & _pairs_clear(c, self._pi, self._pj, self._rsum)
+        if self._grid is None:
+            return ok & np.all(self._scene_gap(c, self._reach) > 0.0, axis=1)
+        r = np.broadcast_to(self.spheres.radius[self._mov] + self.margin, (len(c), len(self._mov)))
+        hit = self._grid.any_within(c[:, self._mov].reshape(-1, 3), r.reshape(-1))
+        return ok & ~hit.reshape(len(c), -1).any(axis=1)
 
     def is_valid(self, q) -> bool:
         """True when ``q`` (dof,) rad is within limits and collision-free."""

@@ -126,3 +126,17 @@ def test_points_in_spheres_of_a_swept_arm(robot):
     assert 50 < want.sum() < 2900  # the arm sweeps through some of the box, not all of it
     np.testing.assert_array_equal(points_in_spheres(points, centres, radius), want)
     assert not points_in_spheres(np.zeros((0, 3)), centres, radius).any()
+
+
+@pytest.mark.parametrize("margin", [-0.01, 0.0, 0.03])
+def test_compiled_validity_agrees_with_the_kdtree(robot, monkeypatch, margin):
+    rng = np.random.default_rng(4)
+    scene = SceneObstacles.from_points(rng.uniform([0.1, -0.6, 0.0], [0.9, 0.6, 1.0], (1500, 3)))
+    checker = CollisionChecker(robot, (0.0, 0.0, 0.0), scene, margin=margin)
+    qs = np.vstack([robot.neutral + rng.normal(scale=0.5, size=(300, robot.dof)), robot.neutral])
+    got = checker.valid_batch(qs)
+    monkeypatch.setattr(checker, "_grid", None)  # the broadphase and kd-tree path
+    want = checker.valid_batch(qs)
+    np.testing.assert_array_equal(got, want)
+    assert 0 < got.sum() < len(qs)  # both outcomes occur
+    np.testing.assert_array_equal(got, [checker.why_invalid(q) == "" for q in qs])

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-from dockanywhere.core.parsing import nearest
-from dockanywhere.core.parsing.nearest import nearest_within
+from dockanywhere.core import neighbours as nearest
+from dockanywhere.core.neighbours import nearest_within
 from scipy.spatial import cKDTree
 
-FLOWER = Path(__file__).resolve().parents[3] / "data" / "demogen" / "flower.zarr"
+FLOWER = Path(__file__).resolve().parents[2] / "data" / "demogen" / "flower.zarr"
 
 
 def _assert_as_kdtree(ref: np.ndarray, query: np.ndarray, radius: float) -> None:

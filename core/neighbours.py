@@ -1,14 +1,16 @@
-"""Exact nearest reference point within a radius, for many query points (compiled, numba).
+"""Fixed-radius neighbour queries on a uniform grid (compiled, numba): exact, as a kd-tree answers.
 
 Parsing asks, for every point of every frame (about 10^5 points), whether a static frame-0 point
-lies within a few millimetres and which one is nearest. A kd-tree answers one query at a time
-through its traversal; with the radius known, a uniform grid of cells one radius wide bounds each
-query's candidates to its 27 neighbouring cells, which is a few distance computations per point.
-The answer is the kd-tree's: the nearest point within the radius (ties to the lowest index), or
-none.
+lies within a few millimetres and which one is nearest; collision checking asks, for every sphere
+of every configuration, whether any scene point lies inside it. A kd-tree answers one query at a
+time through its traversal and Python collects the answers; with the largest radius known, a grid
+of cells that wide bounds each query's candidates to its cell's 27-cell neighbourhood, gathered
+once per grid, which is a few distance computations per query.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numba
 import numpy as np
@@ -94,6 +96,67 @@ def _query(query, n_ref, lo, radius, dims, first, cand_idx, cand_xyz) -> tuple[n
     return dist, idx
 
 
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """Reference points ``(R, 3)`` binned in cells ``radius`` wide (plus one empty cell of padding):
+    per cell, its neighbourhood's points (``first (C + 1,)`` into ``cand_idx`` / ``cand_xyz``)."""
+
+    n_ref: int
+    lo: np.ndarray
+    radius: float
+    dims: np.ndarray
+    first: np.ndarray
+    cand_idx: np.ndarray
+    cand_xyz: np.ndarray
+
+    @classmethod
+    def build(cls, ref: np.ndarray, radius: float) -> Grid | None:
+        """The grid of ``ref`` ``(R, 3)`` for queries up to ``radius`` (> 0); None when it would need
+        more than ``MAX_CELLS`` cells (or ref is empty): callers fall back to a kd-tree."""
+        if radius <= 0:
+            raise ValueError(f"radius must be positive, got {radius}")
+        ref = np.ascontiguousarray(ref, dtype=np.float64).reshape(-1, 3)
+        if not len(ref):
+            return None
+        lo = ref.min(axis=0) - radius
+        dims = (np.floor((ref.max(axis=0) + radius - lo) / radius) + 1).astype(np.int64)
+        if np.prod(dims.astype(np.float64)) > MAX_CELLS:
+            return None
+        order, start = _cells(ref, lo, float(radius), dims)
+        first, cand_idx, cand_xyz = _neighbourhoods(ref, dims, order, start)
+        return cls(len(ref), lo, float(radius), dims, first, cand_idx, cand_xyz)
+
+    def nearest(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance ``(Q,)`` to and index ``(Q,)`` of the nearest reference point within the radius
+        of each query point ``(Q, 3)`` (inf and ``R`` where none)."""
+        q = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)
+        return _query(q, self.n_ref, self.lo, self.radius, self.dims, self.first, self.cand_idx, self.cand_xyz)
+
+    def any_within(self, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """``(M,) bool``: some reference point lies at ``distance - radius <= 0`` from centre ``(M, 3)``,
+        for radii ``(M,)`` no larger than the grid's radius."""
+        c = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
+        r = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+        return _any_within(c, r, self.lo, self.radius, self.dims, self.first, self.cand_xyz)
+
+
+@numba.njit(cache=True, nogil=True)
+def _any_within(centres, radii, lo, radius, dims, first, cand_xyz):
+    out = np.zeros(len(centres), dtype=np.bool_)
+    for j in range(len(centres)):
+        x, y, z = centres[j, 0], centres[j, 1], centres[j, 2]
+        f0, f1, f2 = (x - lo[0]) / radius, (y - lo[1]) / radius, (z - lo[2]) / radius
+        if not (f0 >= 0 and f1 >= 0 and f2 >= 0 and f0 < dims[0] and f1 < dims[1] and f2 < dims[2]):
+            continue
+        cell = (int(f0) * dims[1] + int(f1)) * dims[2] + int(f2)
+        for k in range(first[cell], first[cell + 1]):
+            dx, dy, dz = cand_xyz[k, 0] - x, cand_xyz[k, 1] - y, cand_xyz[k, 2] - z
+            if np.sqrt(dx * dx + dy * dy + dz * dz) - radii[j] <= 0.0:
+                out[j] = True
+                break
+    return out
+
+
 def nearest_within(ref: np.ndarray, query: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """For each query point, the nearest reference point no farther than ``radius``.
 
@@ -102,20 +165,13 @@ def nearest_within(ref: np.ndarray, query: np.ndarray, radius: float) -> tuple[n
     finite) and index ``(Q,) int64`` into ref (``R`` where none), as
     ``scipy.spatial.cKDTree.query(query, distance_upper_bound=radius)`` answers for finite points.
     """
-    if radius <= 0:
-        raise ValueError(f"radius must be positive, got {radius}")
     ref = np.ascontiguousarray(ref, dtype=np.float64).reshape(-1, 3)
     query = np.ascontiguousarray(query, dtype=np.float64).reshape(-1, 3)
-    if len(ref) == 0:
-        return np.full(len(query), np.inf), np.zeros(len(query), np.int64)
-    # one empty cell of padding on every side, so a query's neighbourhood never leaves the grid
-    lo = ref.min(axis=0) - radius
-    dims = (np.floor((ref.max(axis=0) + radius - lo) / radius) + 1).astype(np.int64)
-    if np.prod(dims.astype(np.float64)) > MAX_CELLS:
-        d, i = np.full(len(query), np.inf), np.full(len(query), len(ref), np.int64)
-        fin = np.isfinite(query).all(axis=1)
+    grid = Grid.build(ref, radius)
+    if grid is not None:
+        return grid.nearest(query)
+    d, i = np.full(len(query), np.inf), np.full(len(query), len(ref), np.int64)
+    fin = np.isfinite(query).all(axis=1)
+    if len(ref):
         d[fin], i[fin] = cKDTree(ref).query(query[fin], distance_upper_bound=radius)
-        return d, i
-    order, start = _cells(ref, lo, float(radius), dims)
-    first, cand_idx, cand_xyz = _neighbourhoods(ref, dims, order, start)
-    return _query(query, len(ref), lo, float(radius), dims, first, cand_idx, cand_xyz)
+    return d, i
