@@ -303,11 +303,13 @@ class CollisionChecker:
     def _set_scene(self, scene: SceneObstacles | None) -> None:
         self.scene = scene
         self._reach = float(self.spheres.radius[self.spheres.moving].max()) + self.margin + 1e-6
-        has = scene is not None and scene.tree is not None
-        # the compiled test of valid_batch; the broadphase and kd-tree answer the rest (and when the
-        # scene is too wide for a grid)
-        self._grid = Grid.build(scene.points, self._reach) if has else None
-        self._broad = _Broadphase(scene.points, self._reach) if has else None
+        self._grid: Grid | None = None
+        self._broad: _Broadphase | None = None
+        if scene is not None and scene.tree is not None:
+            # the compiled test of valid_batch; the broadphase and kd-tree answer the rest (and
+            # valid_batch too when the scene is too wide for a grid)
+            self._grid = Grid.build(scene.points, self._reach)
+            self._broad = _Broadphase(scene.points, self._reach)
 
     def sphere_centers(self, qs) -> np.ndarray:
         """World sphere centres (K, S, 3) float64 m for configurations ``qs`` (K, dof) rad."""
