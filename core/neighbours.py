@@ -74,6 +74,15 @@ def _neighbourhoods(ref, dims, order, start):
 
 
 @numba.njit(cache=True, nogil=True)
+def _cell(x, y, z, lo, radius, dims) -> int:
+    """The cell of point ``(x, y, z)``, or -1 outside the padded box (or not finite)."""
+    f0, f1, f2 = (x - lo[0]) / radius, (y - lo[1]) / radius, (z - lo[2]) / radius
+    if not (f0 >= 0 and f1 >= 0 and f2 >= 0 and f0 < dims[0] and f1 < dims[1] and f2 < dims[2]):
+        return -1
+    return (int(f0) * dims[1] + int(f1)) * dims[2] + int(f2)
+
+
+@numba.njit(cache=True, nogil=True)
 def _query(query, n_ref, lo, radius, dims, first, cand_idx, cand_xyz) -> tuple[np.ndarray, np.ndarray]:
     m = query.shape[0]
     dist = np.full(m, np.inf)
@@ -81,10 +90,9 @@ def _query(query, n_ref, lo, radius, dims, first, cand_idx, cand_xyz) -> tuple[n
     r2 = radius * radius
     for j in range(m):
         x, y, z = query[j, 0], query[j, 1], query[j, 2]
-        f0, f1, f2 = (x - lo[0]) / radius, (y - lo[1]) / radius, (z - lo[2]) / radius
-        if not (f0 >= 0 and f1 >= 0 and f2 >= 0 and f0 < dims[0] and f1 < dims[1] and f2 < dims[2]):
-            continue  # outside the padded box (or not finite): nothing within the radius
-        cell = (int(f0) * dims[1] + int(f1)) * dims[2] + int(f2)
+        cell = _cell(x, y, z, lo, radius, dims)
+        if cell < 0:
+            continue  # nothing within the radius
         best, bi = r2, n_ref
         for k in range(first[cell], first[cell + 1]):
             dx, dy, dz = cand_xyz[k, 0] - x, cand_xyz[k, 1] - y, cand_xyz[k, 2] - z
@@ -145,10 +153,9 @@ def _any_within(centres, radii, lo, radius, dims, first, cand_xyz):
     out = np.zeros(len(centres), dtype=np.bool_)
     for j in range(len(centres)):
         x, y, z = centres[j, 0], centres[j, 1], centres[j, 2]
-        f0, f1, f2 = (x - lo[0]) / radius, (y - lo[1]) / radius, (z - lo[2]) / radius
-        if not (f0 >= 0 and f1 >= 0 and f2 >= 0 and f0 < dims[0] and f1 < dims[1] and f2 < dims[2]):
+        cell = _cell(x, y, z, lo, radius, dims)
+        if cell < 0:
             continue
-        cell = (int(f0) * dims[1] + int(f1)) * dims[2] + int(f2)
         for k in range(first[cell], first[cell + 1]):
             dx, dy, dz = cand_xyz[k, 0] - x, cand_xyz[k, 1] - y, cand_xyz[k, 2] - z
             if np.sqrt(dx * dx + dy * dy + dz * dz) - radii[j] <= 0.0:

@@ -85,17 +85,15 @@ class BatchFK:
     """Joint placements of a pinocchio model, evaluated for ``(K, nq)`` configurations at once."""
 
     def __init__(self, model: pin.Model, kinds: list[tuple[str, np.ndarray]]) -> None:
-        self.njoints, self.nq = model.njoints, model.nq
-        self.parents = [int(p) for p in model.parents]
+        self.nq = model.nq
         #: joints 1.. indexed from 0, as the kernels take them (-1: the model origin)
-        self.parent_idx = np.asarray(self.parents[1:], dtype=np.int64) - 1
+        self.parent_idx = np.asarray([int(p) for p in model.parents][1:], dtype=np.int64) - 1
         self.idx_q = np.array([int(model.joints[j].idx_q) for j in range(1, model.njoints)], dtype=np.int64)
         self.placements = np.ascontiguousarray(
             np.stack([model.jointPlacements[j].homogeneous for j in range(1, model.njoints)])
         )
-        axes = np.stack([a for _, a in kinds])  # (J, 3)
         self.revolute = np.array([k == "R" for k, _ in kinds], dtype=np.bool_)
-        self.axes = np.ascontiguousarray(axes, dtype=np.float64)
+        self.axes = np.ascontiguousarray(np.stack([a for _, a in kinds]), dtype=np.float64)  # (J, 3)
 
     @classmethod
     def of(cls, model: pin.Model) -> BatchFK | None:

@@ -210,10 +210,10 @@ def pack(batch, ee_joint: int, ee_local: np.ndarray, lower: np.ndarray, upper: n
         j = parents[j]
     return (
         parents,
-        np.ascontiguousarray(batch.placements),
-        np.asarray(batch.revolute, dtype=np.bool_),
-        np.ascontiguousarray(batch.axes, dtype=np.float64),
-        np.asarray(batch.idx_q, dtype=np.int64),
+        batch.placements,
+        batch.revolute,
+        batch.axes,
+        batch.idx_q,
         on_chain,
         np.int64(ee_joint - 1),
         np.ascontiguousarray(ee_local, dtype=np.float64),

@@ -221,17 +221,19 @@ class SceneObstacles:
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _centres(H, world, joint, centre):
     """``(K, S, 3)`` world sphere centres: ``world @ H[k, joint[s]] @ centre[s]`` (H: origin_T_joint)."""
-    K, S = H.shape[0], len(joint)
+    K, J, S = H.shape[0], H.shape[1], len(joint)
     out = np.empty((K, S, 3))
-    A = np.empty((4, 4))
+    A = np.empty((J, 3, 4))  # world_T_joint, rows 0-2
     for k in range(K):
-        for s in range(S):
-            Hj = H[k, joint[s]]
+        for j in range(J):
             for i in range(3):
                 for m in range(4):
-                    A[i, m] = world[i, 0] * Hj[0, m] + world[i, 1] * Hj[1, m] + world[i, 2] * Hj[2, m]
-                A[i, 3] += world[i, 3]
-                out[k, s, i] = A[i, 0] * centre[s, 0] + A[i, 1] * centre[s, 1] + A[i, 2] * centre[s, 2] + A[i, 3]
+                    A[j, i, m] = world[i, 0] * H[k, j, 0, m] + world[i, 1] * H[k, j, 1, m] + world[i, 2] * H[k, j, 2, m]
+                A[j, i, 3] += world[i, 3]
+        for s in range(S):
+            a = A[joint[s]]
+            for i in range(3):
+                out[k, s, i] = a[i, 0] * centre[s, 0] + a[i, 1] * centre[s, 1] + a[i, 2] * centre[s, 2] + a[i, 3]
     return out
 
 
@@ -306,10 +308,10 @@ class CollisionChecker:
         self._grid: Grid | None = None
         self._broad: _Broadphase | None = None
         if scene is not None and scene.tree is not None:
-            # the compiled test of valid_batch; the broadphase and kd-tree answer the rest (and
-            # valid_batch too when the scene is too wide for a grid)
+            # valid_batch's compiled test; a scene too wide for a grid gets the broadphase and kd-tree
             self._grid = Grid.build(scene.points, self._reach)
-            self._broad = _Broadphase(scene.points, self._reach)
+            if self._grid is None:
+                self._broad = _Broadphase(scene.points, self._reach)
 
     def sphere_centers(self, qs) -> np.ndarray:
         """World sphere centres (K, S, 3) float64 m for configurations ``qs`` (K, dof) rad."""
@@ -321,10 +323,11 @@ class CollisionChecker:
         r = self.spheres.radius[self._mov] + self.margin
         cm = c[:, self._mov].reshape(-1, 3)
         d = np.full(len(cm), np.inf)
-        if self._broad is not None:
-            near = self._broad.candidates(cm) if np.isfinite(bound) else np.ones(len(cm), dtype=bool)
+        if self.scene is not None and self.scene.tree is not None:
+            # the broadphase prunes bounded queries (it exists where the scene has no grid)
+            broad = self._broad
+            near = broad.candidates(cm) if broad is not None and np.isfinite(bound) else np.ones(len(cm), dtype=bool)
             if near.any():
-                assert self.scene is not None and self.scene.tree is not None  # a broadphase has a scene
                 d[near] = self.scene.tree.query(cm[near], k=1, distance_upper_bound=bound)[0]
         return d.reshape(len(c), -1) - r
 

@@ -169,6 +169,8 @@ class RobotModel:
         geom_frames = {g.parentFrame for g in (*coll.geometryObjects, *vis.geometryObjects)}
         self.link_fids = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY and i in geom_frames]
         self.link_names = [model.frames[i].name for i in self.link_fids]
+        self._ee_on_joint = self._frames_on_joints([self.ee_fid])
+        self._links_on_joints = self._frames_on_joints(self.link_fids)
         self._batch = BatchFK.of(model)
         ee = model.frames[self.ee_fid]
         #: the compiled solver's chain (None: a joint type it lacks; pinocchio solves then)
@@ -226,21 +228,23 @@ class RobotModel:
             mats.extend([M.homogeneous for M in d.oMi.tolist()])
         return np.array(mats).reshape(len(q2), m.njoints, 4, 4)
 
-    def _frame_poses(self, q, fids: list[int], dock) -> tuple[np.ndarray, bool]:
-        """World poses ``(F, len(fids), 4, 4)`` of frames ``fids`` for q (dof,) or (F, dof) rad."""
-        q2, single = self._check_q(q)
+    def _frames_on_joints(self, fids: list[int]) -> tuple[list[int], np.ndarray]:
+        """Each frame's parent joint and its placement on it ``(len(fids), 4, 4)``."""
         m = self.pin_model
-        parent = [m.frames[f].parentJoint for f in fids]
-        local = np.stack([m.frames[f].placement.homogeneous for f in fids])
-        out = self.world_T_origin(dock) @ (self.joint_poses(q2)[:, parent] @ local)
-        return out, single
+        return [m.frames[f].parentJoint for f in fids], np.stack([m.frames[f].placement.homogeneous for f in fids])
+
+    def _frame_poses(self, q, frames_on_joints: tuple[list[int], np.ndarray], dock) -> tuple[np.ndarray, bool]:
+        """World poses ``(F, n, 4, 4)`` of n frames (``_frames_on_joints``) for q (dof,) or (F, dof) rad."""
+        q2, single = self._check_q(q)
+        parent, local = frames_on_joints
+        return self.world_T_origin(dock) @ (self.joint_poses(q2)[:, parent] @ local), single
 
     def fk(self, q, dock=(0.0, 0.0, 0.0)) -> np.ndarray:
         """World end-effector poses ``world_T_ee``.
 
         q: (dof,) or (F, dof) rad; dock: (3,). Returns (4, 4) or (F, 4, 4) float64.
         """
-        out, single = self._frame_poses(q, [self.ee_fid], dock)
+        out, single = self._frame_poses(q, self._ee_on_joint, dock)
         out = out[:, 0] @ self.tcp_T_ee
         return out[0] if single else out
 
@@ -249,7 +253,7 @@ class RobotModel:
 
         q: (F, dof) or (dof,) rad. Returns (F, L, 4, 4) (or (L, 4, 4)) float64 ``world_T_link``.
         """
-        out, single = self._frame_poses(q, self.link_fids, dock)
+        out, single = self._frame_poses(q, self._links_on_joints, dock)
         return out[0] if single else out
 
     # ------------------------------------------------------------------------ IK

@@ -232,11 +232,7 @@ def synthesize(
         for k, lab in enumerate(parsed.objects.labels):
             if np.all(paths[k] == np.eye(4)):
                 continue
-            fk, nk = np.nonzero(resting & (labels == lab))
-            Tk = paths[k, fk]
-            pc[fk, nk, :3] = (
-                np.einsum("mij,mj->mi", Tk[:, :3, :3], pc[fk, nk, :3].astype(np.float64)) + Tk[:, :3, 3]
-            ).astype(np.float32)
+            move_points(pc, resting & (labels == lab), paths[k])
     state_src = episode.state[src]
     state = attrs.state.with_poses(state_src, new_ee, attrs.rotation)
     action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation)
