@@ -15,7 +15,7 @@ from collections.abc import Callable
 from .docks import defaults
 from .parsing import defaults as parse_defaults
 from .synthesis import defaults as frame_defaults
-from .vocabulary import Anchor, Planner, RefusalReason
+from .vocabulary import Anchor, Planner, RefusalReason, RobotPoints
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
@@ -113,6 +113,13 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         "(--no-grow-frames: refuse the dock)",
     )
     g.add_argument("--planner", choices=list(Planner), default=Planner.RRT_CONNECT, help="OMPL planner of the motions")
+    g.add_argument(
+        "--robot-points",
+        choices=list(RobotPoints),
+        help="how the robot's points are built (default: the most faithful the source allows: rendered from "
+        "the robot model with joint positions and a camera, moved link by link with joint positions, moved "
+        "with the end effector otherwise); linkwise costs a fraction of rendering",
+    )
     g.add_argument("--episodes", type=_ints, help="only these source episodes")
     g.add_argument(
         "--workers",
@@ -235,6 +242,7 @@ def augment_request(args) -> dict:
             "scale_frames": args.scale_frames,
             "grow_frames": args.grow_frames,
             "planner": args.planner,
+            "robot_points": args.robot_points,
             "validate": args.validate,
             "sim_task": args.sim_task,
         },

@@ -35,8 +35,8 @@ from .report import AugmentReport, EpisodeReport, Refusal, SourceEpisodeReport, 
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .robot.collision import points_in_spheres
 from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
-from .synthesis.observations import SyntheticEpisode, synthesize
-from .vocabulary import RefusalReason, SegmentKind
+from .synthesis.observations import SyntheticEpisode, robot_points_mode, synthesize
+from .vocabulary import RefusalReason, RobotPoints, SegmentKind
 
 #: the visibility check of a source without a camera attribute
 NO_CAMERA = "skipped: the source has no camera attribute"
@@ -67,8 +67,16 @@ class AugmentConfig:
     robot_clearance: float = 0.02
     episodes: tuple[int, ...] | None = None
     placements: PlacementSpec = field(default_factory=PlacementSpec)
+    #: None: the most faithful robot points the source allows (``synthesis.observations.robot_points_mode``)
+    robot_points: RobotPoints | None = None
 
     def __post_init__(self) -> None:
+        if self.robot_points is not None:
+            try:
+                object.__setattr__(self, "robot_points", RobotPoints(self.robot_points))
+            except ValueError:
+                modes = ", ".join(m.value for m in RobotPoints)
+                raise ValueError(f"robot_points: expected one of {modes}, got {self.robot_points!r}") from None
         if (self.docks is None) == (self.sample is None):
             raise ValueError("give either explicit docks or a sampling spec, not both or neither")
         if self.docks is not None:
@@ -273,6 +281,7 @@ class EpisodeAugmenter:
                 moved_skills=frozenset(skill_motion),
                 crop=self.crop,
                 defer_render=True,
+                robot_points=self.cfg.robot_points,
             )
         checks = {}
         with self.timer("visibility"):
@@ -506,6 +515,10 @@ def augment(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise AugmentError(f"workers: need a positive integer, got {workers!r}")
     check_placement_names(cfg.placements, source.attrs)
+    try:
+        robot_points_mode(source.has_joint_pos, source.attrs.camera is not None, cfg.robot_points)
+    except ValueError as e:
+        raise AugmentError(str(e)) from None
     per_ep = (cfg.sample.count if cfg.sample is not None else len(cfg.docks or ())) * cfg.placements.per_dock
     episodes: list[EpisodeReport] = []
     rejected: list[Refusal] = []

@@ -11,7 +11,7 @@ this dict, so the same request gives the same dataset wherever it runs::
                   | [{"cube": [dx, dy, dyaw]}, ...],       # m, m, rad; per dock
     "options": {"threshold": 0.1, "anchor": "contact", "fine_motion": true,
                 "boundaries": null | [0, 5, 39, 46], "scale_frames": false, "grow_frames": true,
-                "planner": "RRTConnect",
+                "planner": "RRTConnect", "robot_points": null | "rendered" | "linkwise" | "rigid",
                 "validate": null | "sim", "sim_task": null | "PickCube-v1"}
 
 ``validate: "sim"`` keeps only the output episodes whose task succeeds when replayed in
@@ -37,7 +37,7 @@ from .planning import PlannerConfig
 from .sim.envs import TASKS
 from .synthesis import defaults as frame_defaults
 from .synthesis.actions import ActionConfig
-from .vocabulary import Planner
+from .vocabulary import Planner, RobotPoints
 
 OPTION_DEFAULTS: dict[str, Any] = {
     "threshold": parse_defaults.THRESHOLD_M,
@@ -47,6 +47,7 @@ OPTION_DEFAULTS: dict[str, Any] = {
     "scale_frames": frame_defaults.SCALE_FRAMES,
     "grow_frames": frame_defaults.GROW_FRAMES,
     "planner": Planner.RRT_CONNECT,
+    "robot_points": None,
     "validate": None,
     "sim_task": None,
     "export": None,
@@ -170,6 +171,7 @@ def augment_config_from_request(req: Mapping[str, Any]) -> AugmentConfig:
         actions=actions,
         episodes=None if episodes is None else tuple(int(e) for e in episodes),
         placements=placements_from_request(req.get("placements"), seed),
+        robot_points=o["robot_points"],
     )
 
 
@@ -187,6 +189,9 @@ class SimValidation:
 def _check_validation(o: Mapping[str, Any]) -> None:
     if o["export"] not in EXPORT_OPTIONS:
         raise ValueError(f"options.export: expected null or 'lerobot', got {o['export']!r}")
+    if o["robot_points"] is not None and o["robot_points"] not in set(RobotPoints):
+        modes = ", ".join(m.value for m in RobotPoints)
+        raise ValueError(f"options.robot_points: expected null or one of {modes}, got {o['robot_points']!r}")
     if o["validate"] not in VALIDATE_MODES:
         raise ValueError(f"options.validate: expected null or 'sim', got {o['validate']!r}")
     if o["sim_task"] is not None:

@@ -20,7 +20,9 @@ the end effector.
 
 Rendered mode, when the source also has a camera: the robot's points are rendered from its
 model at the output joints instead (:mod:`.robot_points`), in every frame; ``robot_points``
-on the result says which of rendered, linkwise or rigid an output used.
+on the result says which of rendered, linkwise or rigid an output used. A request may ask for a
+less faithful mode than the source allows (:func:`robot_points_mode`): link-wise editing costs a
+fraction of rendering.
 """
 
 from __future__ import annotations
@@ -39,6 +41,23 @@ from ..vocabulary import RobotPoints, SegmentKind
 from .actions import GeneratedActions
 from .point_moves import move_points
 from .robot_points import render_robot_points
+
+#: the robot-points modes from the least to the most faithful
+FIDELITY = (RobotPoints.RIGID, RobotPoints.LINKWISE, RobotPoints.RENDERED)
+
+
+def robot_points_mode(has_joints: bool, has_camera: bool, requested: RobotPoints | None = None) -> RobotPoints:
+    """The robot-points mode of an output: the most faithful the source allows (rendered with joint
+    positions and a camera, link-wise with joint positions, rigid otherwise), or ``requested`` when
+    the source allows it. ValueError names what the source lacks for a mode it does not allow."""
+    best = FIDELITY[has_joints + (has_joints and has_camera)]
+    if requested is None:
+        return best
+    if FIDELITY.index(requested) > FIDELITY.index(best):
+        lacks = "joint positions" if not has_joints else "camera"
+        allowed = ", ".join(m.value for m in FIDELITY[: FIDELITY.index(best) + 1])
+        raise ValueError(f"robot_points {requested.value!r}: the source has no {lacks} (it allows {allowed})")
+    return requested
 
 
 @dataclass
@@ -176,6 +195,7 @@ def synthesize(
     moved_skills: frozenset[int] = frozenset(),
     crop: tuple[np.ndarray, np.ndarray] | None = None,
     defer_render: bool = False,
+    robot_points: RobotPoints | None = None,
 ) -> SyntheticEpisode:
     """Build the new episode's observations and actions.
 
@@ -186,7 +206,8 @@ def synthesize(
     crop: the source's crop box ``(low (3,), high (3,))`` world m for rendered robot points (None:
     the box of the source episode's points, which can be smaller: a new dock may show the arm
     where the source never had it); defer_render: in rendered mode, leave the robot's points to
-    ``SyntheticEpisode.render``.
+    ``SyntheticEpisode.render``; robot_points: the mode asked for (None: the most faithful the
+    source allows, :func:`robot_points_mode`).
     """
     src = gen.source_frame
     fixed = np.zeros(len(src), dtype=bool)  # skill frames that repeat the source verbatim
@@ -199,13 +220,7 @@ def synthesize(
     moving = parsed.masks.moving[src] & ~fixed[:, None]
     labels = parsed.masks.labels[src]
     linkwise = episode.joint_pos is not None and robot is not None
-    mode = (
-        RobotPoints.RIGID
-        if not linkwise
-        else RobotPoints.RENDERED
-        if attrs.camera is not None
-        else RobotPoints.LINKWISE
-    )
+    mode = robot_points_mode(linkwise, attrs.camera is not None, robot_points)
     if mode == RobotPoints.LINKWISE:
         # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
         # arm points move with their links in every frame (the hand's own motion is ~0 in skills).

@@ -10,7 +10,7 @@ from dockanywhere.core.docks import defaults
 from dockanywhere.core.parsing import defaults as parse_defaults
 from dockanywhere.core.report import AugmentSummary
 from dockanywhere.core.synthesis import defaults as frame_defaults
-from dockanywhere.core.vocabulary import Anchor, Planner
+from dockanywhere.core.vocabulary import Anchor, Planner, RobotPoints
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from ..vocabulary import JobKind, JobState
@@ -92,6 +92,14 @@ class AugmentOptions(BaseModel):
     scale_frames: bool = frame_defaults.SCALE_FRAMES
     grow_frames: bool = frame_defaults.GROW_FRAMES
     planner: Planner = Planner.RRT_CONNECT
+    robot_points: RobotPoints | None = Field(
+        None,
+        description=(
+            "how the robot's points are built: rendered (from the robot model, needs joint positions and a camera), "
+            "linkwise (each point moved with its link, needs joint positions) or rigid (moved with the end effector); "
+            "null: the most faithful the source allows"
+        ),
+    )
     # "validate" on the wire; the attribute may not shadow BaseModel.validate
     validate_mode: Literal["sim"] | None = Field(
         None,

@@ -1,5 +1,5 @@
-"""The ``validate`` / ``sim_task`` augment options without the simulator: parsing, the CLI flags,
-the service's request body, and the merge of validated parts' reports."""
+"""The ``validate`` / ``sim_task`` and ``robot_points`` augment options without the simulator:
+parsing, the CLI flags, the service's request body, and the merge of validated parts' reports."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ from dockanywhere.core.cli import augment_request, build_parser, main
 from dockanywhere.core.merge import merge_reports
 from dockanywhere.core.request import SimValidation, augment_config_from_request, validation_from_request
 from dockanywhere.core.sim.envs import TASKS
+from dockanywhere.core.vocabulary import RobotPoints
 from dockanywhere.service.cli import _register
 from dockanywhere.service.schemas.jobs import AugmentJobCreate, SimTask
+from pydantic import ValidationError
 
 MUG = Path(__file__).resolve().parents[2] / "data" / "demogen" / "mug.zarr"
 MUG_YAML = Path(__file__).resolve().parents[1] / "data" / "demogen" / "mug.yaml"
@@ -84,6 +86,24 @@ def test_submit_sends_the_options():
         validation_from_request(AugmentJobCreate.model_validate({"dataset_id": "d"} | plain).core_request(), MUG)
         is None
     )
+
+
+def test_robot_points_go_from_the_flags_to_the_config_and_a_source_that_cannot_give_them_is_refused(tmp_path, capsys):
+    parser = build_parser(extensions=(_register,))
+    args = parser.parse_args(["submit", "x.zip", "--server", "http://h", "--docks", "2", "--robot-points", "linkwise"])
+    body = AugmentJobCreate.model_validate({"dataset_id": "d"} | augment_request(args)).core_request()
+    assert augment_config_from_request(body).robot_points is RobotPoints.LINKWISE
+    assert augment_config_from_request(_req()).robot_points is None
+    with pytest.raises(ValueError, match=r"^options\.robot_points: expected null or one of rendered, linkwise, rigid"):
+        augment_config_from_request(_req(robot_points="mesh"))
+    with pytest.raises(ValidationError):
+        AugmentJobCreate.model_validate({"dataset_id": "d"} | _req(robot_points="mesh"))
+    out = tmp_path / "out.zarr"
+    argv = ["augment", str(MUG), "--describe", str(MUG_YAML), "--docks", "1", "--out", str(out), "--no-progress"]
+    rc = main([*argv, "--robot-points", "linkwise"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "the source has no joint positions (it allows rigid)" in err, err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_the_api_lists_the_core_tasks():

@@ -15,7 +15,7 @@ from dockanywhere.core.dataset import DatasetWriter, copy_dataset, open_dataset 
 from dockanywhere.core.docks.feasibility import project  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
 from dockanywhere.core.parsing.objects import LABEL_ROBOT  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, augment, robot_config_from_attrs  # noqa: E402
+from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment, robot_config_from_attrs  # noqa: E402
 from dockanywhere.core.robot.model import RobotModel  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
@@ -88,6 +88,41 @@ def test_rendered_robot_points_match_the_simulators_render(sources, ref_env, tmp
     assert rendered["chamfer_mm"] < 0.8 * linkwise["chamfer_mm"] < 0.8 * figures[RobotPoints.RIGID]["chamfer_mm"], (
         figures
     )
+
+
+def test_a_request_may_ask_for_less_faithful_robot_points(sources, tmp_path):
+    """Link-wise on a source with a camera is the link-wise edit of the same source without one;
+    rigid keeps the skill frames as recorded, where link-wise moves the arm's points with its links;
+    a mode the source cannot give is refused in one line."""
+    full = sources[RobotPoints.RENDERED]
+    src = full.episode(0)
+    outs = {}
+    for mode in (RobotPoints.LINKWISE, RobotPoints.RIGID):
+        report = augment(full, tmp_path / f"{mode}.zarr", dataclasses.replace(CFG, robot_points=mode), progress=False)
+        assert [e["robot_points"] for e in report["episodes"]] == [mode]
+        skill = next(s for s in report["episodes"][0]["segments"] if s["kind"] == "skill")
+        outs[mode] = open_dataset(tmp_path / f"{mode}.zarr").episode(0)
+        got = outs[mode].point_cloud[slice(*skill["output"])]
+        robot = outs[mode].point_label[slice(*skill["output"])] == LABEL_ROBOT
+        recorded = src.point_cloud[slice(*skill["source"])]
+        if mode == RobotPoints.RIGID:
+            np.testing.assert_array_equal(got, recorded)
+        else:
+            assert np.median(np.linalg.norm(got[robot][:, :3] - recorded[robot][:, :3], axis=-1)) > 0.01
+    augment(sources[RobotPoints.LINKWISE], tmp_path / "nocam.zarr", CFG, progress=False)
+    plain = open_dataset(tmp_path / "nocam.zarr").episode(0)
+    for key in ("base_pose", "action", "point_cloud", "joint_pos"):
+        np.testing.assert_array_equal(getattr(outs[RobotPoints.LINKWISE], key), getattr(plain, key))
+    cfg = dataclasses.replace(CFG, robot_points=RobotPoints.RENDERED)
+    refusal = r"^robot_points 'rendered': the source has no camera \(it allows rigid, linkwise\)$"
+    with pytest.raises(AugmentError, match=refusal):
+        augment(sources[RobotPoints.LINKWISE], tmp_path / "no.zarr", cfg, progress=False)
+    cfg = dataclasses.replace(CFG, robot_points="linkwise")
+    with pytest.raises(AugmentError, match="the source has no joint positions"):
+        augment(sources[RobotPoints.RIGID], tmp_path / "no.zarr", cfg, progress=False)
+    assert not (tmp_path / "no.zarr").exists()
+    with pytest.raises(ValueError, match="robot_points: expected one of rendered, linkwise, rigid, got 'mesh'"):
+        dataclasses.replace(CFG, robot_points="mesh")
 
 
 def _plain_render(robot, camera, joints, dock, slots: int, box) -> list[np.ndarray]:
