@@ -197,6 +197,24 @@ def track_trajectory(chain, targets, q_first, ok_first, iters, ptol, rtol, neutr
     return qs, ok
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def follow(chain, targets, q0, iters, ptol, rtol, neutral):
+    """Each frame of ``targets (F, 4, 4)`` from the last solved frame's solution (``q0 (nq,)``
+    before any), with no pull and no restarts. Returns ``q (F, nq)`` (each frame's last iterate,
+    solved or not) and ``ok (F,)``."""
+    F = targets.shape[0]
+    qs = np.empty((F, len(q0)))
+    ok = np.zeros(F, dtype=np.bool_)
+    q = q0.copy()
+    for t in range(F):
+        qt, _, _, good = solve(chain, targets[t], q, iters, ptol, rtol, 0.0, neutral)
+        qs[t] = qt
+        ok[t] = good
+        if good:
+            q = qt
+    return qs, ok
+
+
 def pack(batch, ee_joint: int, ee_local: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple:
     """The chain as the kernels take it, from a :class:`~.batch_fk.BatchFK` (joints 1.. of the model)
     and the end-effector frame's parent joint (model index) and placement in it ``(4, 4)``."""

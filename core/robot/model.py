@@ -391,6 +391,23 @@ class RobotModel:
         q, pe, re, ok = self._solve(T, q0, max_iters, (pos_tol, rot_tol), 0.0)
         return IKResult(q.copy(), ok, pe, re)
 
+    def track_path(
+        self, targets, dock, q0, *, pos_tol: float = 1e-4, rot_tol: float = 1e-3, max_iters: int = 100
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`track` along ``targets`` (F, 4, 4) world_T_ee: each frame from the last solved
+        frame's configuration (``q0`` (dof,) rad before any). Returns ``q`` (F, dof) float64 rad
+        (a frame without a solution holds its last iterate) and ``ok`` (F,) bool."""
+        Ts = np.ascontiguousarray(self._model_targets(targets, dock))
+        q = np.clip(np.asarray(q0, dtype=np.float64), self.lower, self.upper)
+        if self._chain is not None:
+            return chain_ik.follow(self._chain, Ts, q, max_iters, pos_tol, rot_tol, self.neutral)
+        qs, ok = np.empty((len(Ts), self.dof)), np.zeros(len(Ts), dtype=bool)
+        for t, T in enumerate(Ts):
+            qs[t], _, _, ok[t] = self._solve(T, q, max_iters, (pos_tol, rot_tol), 0.0)
+            if ok[t]:
+                q = qs[t].copy()
+        return qs, ok
+
     def reachable(self, targets, dock=(0.0, 0.0, 0.0), q0=None) -> bool:
         """True when every pose of ``targets`` (F, 4, 4) world_T_ee has an IK solution at ``dock``."""
         return bool(self.ik_trajectory(targets, dock, q0)[1].all())

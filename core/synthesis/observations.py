@@ -39,7 +39,7 @@ from ..parsing.objects import LABEL_ROBOT
 from ..parsing.parse import ParsedEpisode
 from ..vocabulary import RobotPoints, SegmentKind
 from .actions import GeneratedActions
-from .point_moves import move_points
+from .point_moves import move_points, move_points_with_links
 from .robot_points import render_robot_points
 
 #: the robot-points modes from the least to the most faithful
@@ -95,26 +95,24 @@ class SyntheticEpisode:
             self._render = self._unrendered = None
 
 
-def _linkwise_points(
-    robot, joint_src: np.ndarray, joint_new: np.ndarray, source_dock, dock, frame_idx: np.ndarray, xyz: np.ndarray
-) -> np.ndarray:
-    """Move robot points with the arm link each belongs to.
+def _move_arm_points(
+    robot, pc: np.ndarray, arm: np.ndarray, joint_src: np.ndarray, joint_new: np.ndarray, source_dock, dock
+) -> None:
+    """Move, in place, the arm's points with the links they belong to.
 
-    joint_src, joint_new ``(T', dof)`` source and replanned joints per output frame;
-    frame_idx ``(M,) int`` output frame of each point; xyz ``(M, 3)`` world source
-    positions. A point belongs to the link of its nearest collision sphere at the
-    source joints. Returns ``(M, 3) float64`` world.
+    pc ``(T', N, C) float32`` world m; arm ``(T', N) bool`` the points to move; joint_src,
+    joint_new ``(T', dof)`` rad, the source and replanned joints per output frame, at
+    ``source_dock`` and ``dock``. A point belongs to the link of its nearest collision sphere at
+    the source joints.
     """
     from ..robot.collision import CollisionChecker
 
-    rows, inv = np.unique(frame_idx, return_inverse=True)
+    if not arm.any():
+        return
     checker = CollisionChecker(robot, source_dock)
-    centres = checker.sphere_centers(joint_src[rows])  # (R, S, 3)
-    d = np.linalg.norm(xyz[:, None, :] - centres[inv], axis=2) - checker.spheres.radius[None]
-    link = checker.spheres.link[np.argmin(d, axis=1)]  # indices into robot.link_names
-    per_link = robot.link_poses(joint_new[rows], dock) @ frames.invert(robot.link_poses(joint_src[rows], source_dock))
-    T = per_link[inv, link]  # (M, 4, 4)
-    return np.einsum("mij,mj->mi", T[:, :3, :3], xyz) + T[:, :3, 3]
+    motion = robot.link_poses(joint_new, dock) @ frames.invert(robot.link_poses(joint_src, source_dock))
+    spheres = checker.spheres
+    move_points_with_links(pc, arm, checker.sphere_centers(joint_src), spheres.radius, spheres.link, motion)
 
 
 class ObservedJoints:
@@ -138,12 +136,14 @@ class ObservedJoints:
 
     def __call__(self, frames: np.ndarray) -> None:
         last = int(np.max(frames)) if len(frames) else -1
-        for t in range(self._next, last + 1):
-            res = self.robot.track(self.new_ee[t], self.dock, self._q)
-            if res.ok:
-                self._q = res.q
-                self.out[t] = res.q
-        self._next = max(self._next, last + 1)
+        if last < self._next:
+            return
+        qs, ok = self.robot.track_path(self.new_ee[self._next : last + 1], self.dock, self._q)
+        solved = np.flatnonzero(ok)
+        self.out[self._next + solved] = qs[solved]
+        if len(solved):
+            self._q = qs[solved[-1]]
+        self._next = last + 1
 
 
 def _observe_and_render(
@@ -233,12 +233,9 @@ def synthesize(
     if mode == RobotPoints.LINKWISE:
         assert joint_pos is not None
         ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)(np.arange(len(src)))
-        fa, na = np.nonzero(arm)  # the arm's points move with their links, held objects with the hand
-        xyz = pc[fa, na, :3].astype(np.float64)
+        # the arm's points move with their links, held objects with the hand
         move_points(pc, moving & ~arm, dT)
-        if len(fa):
-            moved = _linkwise_points(robot, episode.joint_pos[src], joint_pos, source_dock, dock, fa, xyz)
-            pc[fa, na, :3] = moved.astype(np.float32)
+        _move_arm_points(robot, pc, arm, episode.joint_pos[src].astype(np.float64), joint_pos, source_dock, dock)
     else:
         move_points(pc, moving, dT)
     if object_motion is not None:

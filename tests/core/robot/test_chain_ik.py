@@ -53,6 +53,27 @@ def test_trajectory_and_tracking(robot, monkeypatch):
     np.testing.assert_allclose(got.q, ref.q, atol=1e-9)
 
 
+def test_a_tracked_path_is_track_frame_by_frame(robot, monkeypatch):
+    """``track_path`` = ``track`` from the last solved frame, in both solvers; unsolved frames do
+    not move the start of the next."""
+    rng = np.random.default_rng(2)
+    a, b = rng.uniform(robot.lower, robot.upper, (2, robot.dof)) * 0.5
+    path = robot.fk(a + np.linspace(0, 1, 40)[:, None] * (b - a), DOCK)
+    path[20:22, 2, 3] += 3.0
+    q, ok = robot.track_path(path, DOCK, a)
+    assert ok.sum() == 38 and not ok[20:22].any()
+    start = a
+    for t, T in enumerate(path):
+        r = robot.track(T, DOCK, start)
+        assert r.ok == ok[t]
+        if r.ok:
+            np.testing.assert_array_equal(q[t], r.q)
+            start = r.q
+    (_, ok_c), (q_ref, ok_ref) = _both(robot, monkeypatch, lambda: robot.track_path(path, DOCK, a))
+    np.testing.assert_array_equal(ok_c, ok_ref)
+    np.testing.assert_allclose(q[ok], q_ref[ok], atol=1e-8)
+
+
 @pytest.mark.parametrize("angle", [0.0, 1e-6, 0.3, 2.0, np.pi - 1e-4, np.pi])
 def test_se3_log_matches_pinocchio_up_to_a_half_turn(angle):
     import pinocchio as pin
