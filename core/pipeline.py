@@ -35,7 +35,7 @@ from .report import AugmentReport, EpisodeReport, Refusal, SourceEpisodeReport, 
 from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .robot.collision import points_in_spheres
 from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
-from .synthesis.observations import SyntheticEpisode, robot_points_mode, synthesize
+from .synthesis.observations import ArmLinks, SyntheticEpisode, robot_points_mode, synthesize
 from .vocabulary import RefusalReason, RobotPoints, SegmentKind
 
 #: the visibility check of a source without a camera attribute
@@ -165,6 +165,7 @@ class EpisodeAugmenter:
         self.attr_objects = [o.name for o in source.attrs.objects]
         self.target_xy = self.parsed.anchors[0, :2]
         self.source_state_pos = self.parsed.ee_poses[:, :3, 3]
+        self.arm_links = ArmLinks(robot, self.episode, self.parsed, self.source_dock)
         self.setup_s = timer.lap()
 
     def _scene_points(self) -> tuple[np.ndarray, np.ndarray]:
@@ -282,6 +283,7 @@ class EpisodeAugmenter:
                 crop=self.crop,
                 defer_render=True,
                 robot_points=self.cfg.robot_points,
+                arm_links=self.arm_links,
             )
         checks = {}
         with self.timer("visibility"):

@@ -39,7 +39,7 @@ from ..parsing.objects import LABEL_ROBOT
 from ..parsing.parse import ParsedEpisode
 from ..vocabulary import RobotPoints, SegmentKind
 from .actions import GeneratedActions
-from .point_moves import move_points, move_points_with_links
+from .point_moves import move_points, move_points_by_link, nearest_sphere_links
 from .robot_points import render_robot_points
 
 #: the robot-points modes from the least to the most faithful
@@ -95,24 +95,30 @@ class SyntheticEpisode:
             self._render = self._unrendered = None
 
 
-def _move_arm_points(
-    robot, pc: np.ndarray, arm: np.ndarray, joint_src: np.ndarray, joint_new: np.ndarray, source_dock, dock
-) -> None:
-    """Move, in place, the arm's points with the links they belong to.
+class ArmLinks:
+    """The link each arm point of a source episode belongs to: the link of its nearest collision
+    sphere at the recorded joints. Found once per source episode (on first use) and shared by the
+    episode's docks, since every output frame repeats a source frame's points.
 
-    pc ``(T', N, C) float32`` world m; arm ``(T', N) bool`` the points to move; joint_src,
-    joint_new ``(T', dof)`` rad, the source and replanned joints per output frame, at
-    ``source_dock`` and ``dock``. A point belongs to the link of its nearest collision sphere at
-    the source joints.
+    episode: the source ``dataset.Episode`` (with joint positions); parsed: its parse; robot at
+    ``source_dock`` ``(3,)``. Calling it gives ``(T, N) int16`` link indices (-1: not an arm point).
     """
-    from ..robot.collision import CollisionChecker
 
-    if not arm.any():
-        return
-    checker = CollisionChecker(robot, source_dock)
-    motion = robot.link_poses(joint_new, dock) @ frames.invert(robot.link_poses(joint_src, source_dock))
-    spheres = checker.spheres
-    move_points_with_links(pc, arm, checker.sphere_centers(joint_src), spheres.radius, spheres.link, motion)
+    def __init__(self, robot, episode, parsed: ParsedEpisode, source_dock) -> None:
+        self.robot, self.episode, self.parsed, self.source_dock = robot, episode, parsed, source_dock
+        self._links: np.ndarray | None = None
+
+    def __call__(self) -> np.ndarray:
+        if self._links is None:
+            from ..robot.collision import CollisionChecker
+
+            masks = self.parsed.masks
+            arm = masks.moving & (masks.labels == LABEL_ROBOT)
+            checker = CollisionChecker(self.robot, self.source_dock)
+            centres = checker.sphere_centers(np.asarray(self.episode.joint_pos, dtype=np.float64))
+            spheres = checker.spheres
+            self._links = nearest_sphere_links(self.episode.point_cloud, arm, centres, spheres.radius, spheres.link)
+        return self._links
 
 
 class ObservedJoints:
@@ -196,6 +202,7 @@ def synthesize(
     crop: tuple[np.ndarray, np.ndarray] | None = None,
     defer_render: bool = False,
     robot_points: RobotPoints | None = None,
+    arm_links: ArmLinks | None = None,
 ) -> SyntheticEpisode:
     """Build the new episode's observations and actions.
 
@@ -207,7 +214,8 @@ def synthesize(
     the box of the source episode's points, which can be smaller: a new dock may show the arm
     where the source never had it); defer_render: in rendered mode, leave the robot's points to
     ``SyntheticEpisode.render``; robot_points: the mode asked for (None: the most faithful the
-    source allows, :func:`robot_points_mode`).
+    source allows, :func:`robot_points_mode`); arm_links: the source episode's :class:`ArmLinks`
+    (link-wise mode; made here when None).
     """
     src = gen.source_frame
     fixed = np.zeros(len(src), dtype=bool)  # skill frames that repeat the source verbatim
@@ -224,7 +232,8 @@ def synthesize(
     if mode == RobotPoints.LINKWISE:
         # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
         # arm points move with their links in every frame (the hand's own motion is ~0 in skills).
-        arm = parsed.masks.moving[src] & (labels == LABEL_ROBOT)
+        links = (arm_links or ArmLinks(robot, episode, parsed, source_dock))()[src]
+        arm = links >= 0
         moving |= arm
     new_ee = dT @ parsed.ee_poses[src]
     joint_pos = None
@@ -235,7 +244,10 @@ def synthesize(
         ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)(np.arange(len(src)))
         # the arm's points move with their links, held objects with the hand
         move_points(pc, moving & ~arm, dT)
-        _move_arm_points(robot, pc, arm, episode.joint_pos[src].astype(np.float64), joint_pos, source_dock, dock)
+        motion = robot.link_poses(joint_pos, dock) @ frames.invert(
+            robot.link_poses(episode.joint_pos[src].astype(np.float64), source_dock)
+        )
+        move_points_by_link(pc, links, motion)
     else:
         move_points(pc, moving, dT)
     if object_motion is not None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from dockanywhere.core import frames
-from dockanywhere.core.synthesis.point_moves import move_points, move_points_with_links
+from dockanywhere.core.synthesis.point_moves import move_points, move_points_by_link, nearest_sphere_links
 
 
 def test_selected_points_move_by_their_frames_transform():
@@ -49,7 +49,10 @@ def test_points_move_with_the_link_of_their_nearest_sphere():
     want = cloud.copy()
     want[f, n] = np.einsum("mij,mj->mi", M[:, :3, :3], xyz) + M[:, :3, 3]
     got = cloud.copy()
-    move_points_with_links(got, mask, centres, radius, link, motion)
+    links = nearest_sphere_links(cloud, mask, centres, radius, link)
+    np.testing.assert_array_equal(links[mask], link[nearest])
+    assert (links[~mask] == -1).all()
+    move_points_by_link(got, links, motion)
     np.testing.assert_allclose(got, want, atol=1e-5)
     np.testing.assert_array_equal(got[~mask], cloud[~mask])
     assert np.abs(got[mask] - cloud[mask]).max() > 0.1  # they did move
@@ -59,5 +62,4 @@ def test_refuses_a_copy_it_cannot_edit_in_place():
     with pytest.raises(ValueError, match="float32"):
         move_points(np.zeros((2, 3, 3)), np.ones((2, 3), bool), np.broadcast_to(np.eye(4), (2, 4, 4)))
     with pytest.raises(ValueError, match="float32"):
-        one, mask = np.ones(1), np.ones((2, 3), bool)
-        move_points_with_links(np.zeros((2, 3, 3)), mask, np.zeros((2, 1, 3)), one, one, np.eye(4)[None, None])
+        move_points_by_link(np.zeros((2, 3, 3)), np.zeros((2, 3), int), np.eye(4)[None, None])
