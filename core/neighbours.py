@@ -143,8 +143,9 @@ class Grid:
     def any_within(self, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """``(M,) bool``: some reference point lies at ``distance - radius <= 0`` from centre ``(M, 3)``,
         for radii ``(M,)`` no larger than the grid's radius."""
-        c = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
-        r = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+        # writable copies where needed: a read-only view (a broadcast radius) is another specialisation
+        c = np.require(np.asarray(centres, dtype=np.float64).reshape(-1, 3), requirements=("C", "W"))
+        r = np.require(np.asarray(radii, dtype=np.float64).reshape(-1), requirements=("C", "W"))
         return _any_within(c, r, self.lo, self.radius, self.dims, self.first, self.cand_xyz)
 
 

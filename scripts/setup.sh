@@ -20,6 +20,8 @@ fi
 [ -x .venv/bin/python ] || python3.11 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[dev]"
+# numba's kernels compiled once here, not inside the first job
+.venv/bin/python -m dockanywhere.core.compiled
 # ManiSkill + SAPIEN on the CPU (Mesa's lavapipe from bookworm-backports); see the script
 DOCKANYWHERE_SIM_CHECK="${DOCKANYWHERE_SIM_CHECK:-1}" ./scripts/setup_sim.sh .venv
 

@@ -248,5 +248,10 @@ def test_dockerfiles(kind):
         assert cmd == ["dockanywhere", "serve", "--no-worker", "--host", "0.0.0.0", "--port", "8000"]
     else:
         assert cmd == ["python", *worker_command(1)[1:]]
+        # the kernels are compiled at build time, by the user that runs them, into a cache it owns
+        after_user = ins[words.index("USER") :]
+        assert ("RUN", "python -m dockanywhere.core.compiled") in after_user
+        env = next(r for w, r in after_user if w == "ENV" and r.startswith("NUMBA_CACHE_DIR="))
+        assert env.split("=", 1)[1].startswith("/home/dockanywhere/")
     ignore = (DOCKER / f"Dockerfile.{kind}.dockerignore").read_text()
     assert "**" in ignore.split() and "!service/**" in ignore.split()
