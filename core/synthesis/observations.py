@@ -227,8 +227,8 @@ def synthesize(
     src_action = episode.action[src]
     moving = parsed.masks.moving[src] & ~fixed[:, None]
     labels = parsed.masks.labels[src]
-    linkwise = episode.joint_pos is not None and robot is not None
-    mode = robot_points_mode(linkwise, attrs.camera is not None, robot_points)
+    has_joints = episode.joint_pos is not None and robot is not None
+    mode = robot_points_mode(has_joints, attrs.camera is not None, robot_points)
     if mode == RobotPoints.LINKWISE:
         # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
         # arm points move with their links in every frame (the hand's own motion is ~0 in skills).
@@ -237,7 +237,7 @@ def synthesize(
         moving |= arm
     new_ee = dT @ parsed.ee_poses[src]
     joint_pos = None
-    if linkwise:
+    if has_joints:
         joint_pos = np.array(gen.joints, dtype=np.float64)
     if mode == RobotPoints.LINKWISE:
         assert joint_pos is not None
@@ -266,7 +266,7 @@ def synthesize(
     action[fixed] = src_action[fixed]
     if episode.joint_pos is None:
         joint_pos = None
-    elif not linkwise:  # no robot model given: the planned joints are the best estimate
+    elif not has_joints:  # no robot model given: the planned joints are the best estimate
         joint_pos = gen.joints
     joint_out = None if joint_pos is None else joint_pos.astype(np.float32)
     render = unrendered = None
