@@ -73,12 +73,12 @@ def densify(path, resolution: float) -> np.ndarray:
     path = np.asarray(path, dtype=np.float64)
     if len(path) < 2:
         return path.copy()
-    steps = np.maximum(1, np.ceil(np.abs(np.diff(path, axis=0)).max(axis=1) / resolution)).astype(int)
-    parts = [path[:1]]
-    for a, b, n in zip(path[:-1], path[1:], steps, strict=True):
-        t = np.arange(1, n + 1)[:, None] / n
-        parts.append(a + t * (b - a))
-    out = np.concatenate(parts)
+    steps = np.maximum(1, np.ceil(np.abs(np.diff(path, axis=0)).max(axis=1) / resolution)).astype(np.int64)
+    seg = np.repeat(np.arange(len(steps)), steps)  # the segment of each inserted point
+    n = steps[seg]
+    k = np.arange(len(seg)) - np.repeat(np.cumsum(steps) - steps, steps) + 1  # 1..n along its segment
+    a = path[seg]
+    out = np.concatenate([path[:1], a + (k / n)[:, None] * (path[seg + 1] - a)])
     out[np.cumsum(steps)] = path[1:]  # exact waypoints (no rounding drift)
     return out
 

@@ -58,6 +58,12 @@ def test_densify_keeps_waypoints():
     assert np.abs(np.diff(d, axis=0)).max() <= 0.02 + 1e-12
     for w in path:
         assert np.any(np.all(d == w, axis=1))
+    # the fewest equal steps per segment (0.1 rad -> 5, 0.25 rad -> 13), on the segment's line
+    assert len(d) == 1 + 5 + 13
+    np.testing.assert_allclose(d[1:6], path[0] + np.arange(1, 6)[:, None] / 5 * (path[1] - path[0]))
+    np.testing.assert_allclose(np.diff(d[5:], axis=0), np.broadcast_to((path[2] - path[1]) / 13, (13, 2)))
+    # a repeated waypoint is one step that stays
+    np.testing.assert_array_equal(densify(path[[0, 0, 1]], 0.02)[:2], path[[0, 0]])
 
 
 @pytest.mark.parametrize("dock", DOCKS)
