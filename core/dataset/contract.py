@@ -142,28 +142,34 @@ class ColumnLayout:
         R = rotation_to_matrix(r[..., self.rot[0] : self.rot[1]], rotation)
         return pose_matrix(r[..., self.pos[0] : self.pos[1]], R)
 
-    def with_poses64(self, rows: np.ndarray, poses: np.ndarray, rotation: str) -> np.ndarray:
+    def with_poses64(
+        self, rows: np.ndarray, poses: np.ndarray, rotation: str, decoded: np.ndarray | None = None
+    ) -> np.ndarray:
         """Like :meth:`with_poses` but returns ``(..., D) float64``."""
         out = np.array(rows, dtype=np.float64, copy=True)
         P = np.asarray(poses, dtype=np.float64)
         if P.shape != out.shape[:-1] + (4, 4):
             raise DatasetError(f"poses: shape {P.shape} does not match rows {out.shape} (need (..., 4, 4))")
-        ref = out[..., self.rot[0] : self.rot[1]].copy()
-        enc = matrix_to_rotation(P[..., :3, :3], rotation, reference=ref)
+        rot = out[..., self.rot[0] : self.rot[1]]
+        old = rotation_to_matrix(rot, rotation) if decoded is None else np.asarray(decoded, dtype=np.float64)
         # rows whose rotation did not change (to 1e-12) keep their recorded numbers exactly
-        same = np.abs(rotation_to_matrix(ref, rotation) - P[..., :3, :3]).max(axis=(-2, -1)) <= 1e-12
-        out[..., self.rot[0] : self.rot[1]] = np.where(same[..., None], ref, enc)
+        changed = ~(np.abs(old - P[..., :3, :3]).max(axis=(-2, -1)) <= 1e-12)
+        if changed.any():
+            rot[changed] = matrix_to_rotation(P[changed][..., :3, :3], rotation, reference=rot[changed])
         out[..., self.pos[0] : self.pos[1]] = P[..., :3, 3]
         return out
 
-    def with_poses(self, rows: np.ndarray, poses: np.ndarray, rotation: str) -> np.ndarray:
+    def with_poses(
+        self, rows: np.ndarray, poses: np.ndarray, rotation: str, decoded: np.ndarray | None = None
+    ) -> np.ndarray:
         """Copy of rows ``(..., D)`` with pos/rot replaced by ``poses (..., 4, 4)``; ``float32``.
 
         The rotation is encoded with the rows' old rot columns as reference
         (quaternion sign, Euler unwrapping), so unchanged poses give back the same numbers.
-        Other columns (gripper, extras) are copied unchanged.
+        Other columns (gripper, extras) are copied unchanged. decoded: the rows' own rotations
+        ``(..., 3, 3)`` (``poses(rows)[..., :3, :3]``) when the caller has them, to save decoding.
         """
-        return self.with_poses64(rows, poses, rotation).astype(np.float32)
+        return self.with_poses64(rows, poses, rotation, decoded).astype(np.float32)
 
     def gripper_values(self, rows: np.ndarray) -> np.ndarray:
         """First gripper column of rows ``(..., D)`` -> ``(...,)`` (same dtype as rows)."""

@@ -181,6 +181,8 @@ class SceneObstacles:
     tree: cKDTree | None
     voxel: float
     labels: np.ndarray | None = None
+    #: what is derived from this scene and asked for again by every dock of a source episode
+    _derived: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def from_points(cls, points, voxel: float = 0.01, labels=None) -> SceneObstacles:
@@ -210,6 +212,21 @@ class SceneObstacles:
         return SceneObstacles(
             keep, cKDTree(keep) if len(keep) else None, self.voxel, None if self.labels is None else self.labels[~mask]
         )
+
+    def without_labels(self, labels) -> SceneObstacles:
+        """This scene without the points carrying ``labels`` (the same object for the same labels)."""
+        key = ("without", frozenset(int(k) for k in labels))
+        if key not in self._derived:
+            self._derived[key] = self.without(self.of_labels(labels))
+        return self._derived[key]
+
+    def grid(self, reach: float) -> Grid | None:
+        """The neighbour grid of the points for queries up to ``reach`` m (None: no points, or too
+        wide a scene for a grid); built once per reach."""
+        key = ("grid", reach)
+        if key not in self._derived:
+            self._derived[key] = Grid.build(self.points, reach) if self.tree is not None else None
+        return self._derived[key]
 
     def of_labels(self, labels) -> np.ndarray:
         """(M,) bool: points whose label is in ``labels`` (all False when labels are unknown)."""
@@ -309,7 +326,7 @@ class CollisionChecker:
         self._broad: _Broadphase | None = None
         if scene is not None and scene.tree is not None:
             # valid_batch's compiled test; a scene too wide for a grid gets the broadphase and kd-tree
-            self._grid = Grid.build(scene.points, self._reach)
+            self._grid = scene.grid(self._reach)
             if self._grid is None:
                 self._broad = _Broadphase(scene.points, self._reach)
 
@@ -406,7 +423,7 @@ class CollisionChecker:
         if self.scene is None:
             return self
         out = CollisionChecker(self.model, self.dock, None, self.margin)
-        out._set_scene(self.scene.without(self.scene.of_labels(labels)))
+        out._set_scene(self.scene.without_labels(labels))
         return out
 
     def base_in_collision(self, floor_tol: float = 0.02) -> bool:

@@ -258,8 +258,9 @@ def synthesize(
                 continue
             move_points(pc, resting & (labels == lab), paths[k])
     state_src = episode.state[src]
-    state = attrs.state.with_poses(state_src, new_ee, attrs.rotation)
-    action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation)
+    # the parse decoded the source rows' rotations: the edit does not decode them again
+    state = attrs.state.with_poses(state_src, new_ee, attrs.rotation, parsed.ee_poses[src, :3, :3])
+    action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation, parsed.action_poses[src, :3, :3])
     # Skill frames' actions and states are the source's, bit for bit (unless a placement moved the
     # skill's object); so are their points in rigid mode (in link-wise mode only the arm's points moved).
     state[fixed] = state_src[fixed]

@@ -108,6 +108,14 @@ def test_poses_and_with_poses_on_real_states() -> None:
     out = COLS.with_poses(state, moved, "euler_xyz")
     np.testing.assert_allclose(out[:, :3], state[:, :3] + 0.5, atol=1e-6)
     np.testing.assert_array_equal(out[:, 3:], state[:, 3:])
+    # half the rows turned: those are encoded again, the others keep their recorded numbers; the
+    # rows' rotations given as decoded already change nothing
+    turned = moved.copy()
+    turned[::2, :3, :3] = turned[::2, :3, :3] @ rotation_to_matrix(np.array([0.0, 0.0, 0.3]), "rotvec")
+    out = COLS.with_poses(state, turned, "euler_xyz")
+    np.testing.assert_array_equal(out, COLS.with_poses(state, turned, "euler_xyz", decoded=P[:, :3, :3]))
+    np.testing.assert_array_equal(out[1::2, 3:], state[1::2, 3:])
+    np.testing.assert_allclose(COLS.poses(out, "euler_xyz")[::2, :3, :3], turned[::2, :3, :3], atol=1e-6)
 
 
 def test_quaternion_sign_kept() -> None:
