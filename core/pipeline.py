@@ -325,11 +325,12 @@ class EpisodeAugmenter:
                 continue
             on = (masks.labels[t] == objs.labels[k]) & ~masks.moving[t]
             targets.append(syn.point_cloud[o, on, :3])  # where the placement put the object
-            src_occ.append(self.episode.point_cloud[t, masks.moving[t], :3])
-            # the robot as it stands at the new dock one frame before the skill; by label, since a
-            # rendered robot reorders the points
+            # the robot as it stands one frame before the skill, at the source dock and at the new
+            # one (the same source frame: the arm moves between frames, a pause or not); the new
+            # one by label, since a rendered robot reorders the points
             prev = max(o - 1, 0)
             sp = gen.source_frame[prev]
+            src_occ.append(self.episode.point_cloud[sp, masks.moving[sp], :3])
             mover = np.isin(syn.point_label[prev], np.unique(masks.labels[sp][masks.moving[sp]]))
             new_occ.append(syn.point_cloud[prev, mover, :3])
         if not targets:

@@ -101,3 +101,22 @@ def test_every_style_augments_with_scaled_frames(recorded, style, tmp_path):
         source, made = src.episode(ep["source_episode"]), aug.episode(k)
         if len(made.state) == len(source.state):
             assert np.array_equal(made.gripper_action(), source.gripper_action()), (task, style, k)
+
+
+def test_visibility_compares_the_same_source_frame_at_both_docks(tmp_path):
+    """StackCube seed 7, teleop expert: the arm uncovers the target cube between the frame before
+    the stacking skill and the skill's first frame (0 % of it visible, then 19 %). The check once
+    measured the source at the skill's first frame and the new dock at the frame before, and refused
+    every dock ("6 % vs 19 %"); measured at the same frame at both docks, the docks are accepted."""
+    env = make_env("StackCube-v1")
+    try:
+        assert record("StackCube-v1", 1, 7, tmp_path / "src.zarr", env=env, expert="teleop")["seeds"] == [7]
+    finally:
+        env.close()
+    src = open_dataset(tmp_path / "src.zarr")
+    cfg = AugmentConfig(sample=SampleSpec(count=2, seed=0, budget=20), actions=ActionConfig(scale_frames=True))
+    report = augment(src, tmp_path / "aug.zarr", cfg, progress=False, allow_empty=True)
+    assert len(report["episodes"]) == 2, [r["detail"] for r in report["rejected"]][:5]
+    for ep in report["episodes"]:
+        vis = ep["checks"]["visibility"]
+        assert vis["new"] >= 0.5 * vis["source"], vis
