@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import sys
 import time
-from types import SimpleNamespace
 
 import numpy as np
 
 
 def warm() -> float:
     """Call every compiled kernel once on small inputs of the pipeline's types; returns seconds."""
+    from .dataset.specs import CameraSpec
     from .neighbours import nearest_within
     from .parsing.objects import LABEL_ROBOT
     from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
@@ -48,13 +48,14 @@ def warm() -> float:
 
     cloud = np.ascontiguousarray(centres[:, :64], dtype=np.float32)  # (4, 64, 3): points on the arm
     labels = np.full(cloud.shape[:2], LABEL_ROBOT, dtype=np.uint8)
-    links = nearest_sphere_links(cloud, labels == LABEL_ROBOT, centres, checker.spheres.radius, checker.spheres.link)
+    arm = labels == LABEL_ROBOT
+    links = nearest_sphere_links(cloud, arm, centres, checker.spheres.radius, checker.spheres.link)
     move_points_by_link(cloud, links, robot.link_poses(qs, dock))
-    move_points(cloud, labels == LABEL_ROBOT, targets)
-    camera = SimpleNamespace(
-        intrinsic=[[50.0, 0.0, 32.0], [0.0, 50.0, 32.0], [0.0, 0.0, 1.0]],
+    move_points(cloud, arm, targets)
+    camera = CameraSpec(
         # 1 m in front of the dock, looking back at the arm (OpenCV camera axes)
         extrinsic=[[0.0, 0.0, -1.0, 0.4], [1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.5], [0.0, 0.0, 0.0, 1.0]],
+        intrinsic=[[50.0, 0.0, 32.0], [0.0, 50.0, 32.0], [0.0, 0.0, 1.0]],
         width=64,
         height=64,
     )

@@ -225,7 +225,7 @@ class SceneObstacles:
         wide a scene for a grid); built once per reach."""
         key = ("grid", reach)
         if key not in self._derived:
-            self._derived[key] = Grid.build(self.points, reach) if self.tree is not None else None
+            self._derived[key] = Grid.build(self.points, reach)
         return self._derived[key]
 
     def of_labels(self, labels) -> np.ndarray:

@@ -96,29 +96,37 @@ class SyntheticEpisode:
 
 
 class ArmLinks:
-    """The link each arm point of a source episode belongs to: the link of its nearest collision
-    sphere at the recorded joints. Found once per source episode (on first use) and shared by the
-    episode's docks, since every output frame repeats a source frame's points.
+    """A source episode's arm as the link-wise edit needs it, found once (on first use) and shared
+    by the episode's docks, since every output frame repeats a source frame.
 
     episode: the source ``dataset.Episode`` (with joint positions); parsed: its parse; robot at
-    ``source_dock`` ``(3,)``. Calling it gives ``(T, N) int16`` link indices (-1: not an arm point).
+    ``source_dock`` ``(3,)``.
     """
 
     def __init__(self, robot, episode, parsed: ParsedEpisode, source_dock) -> None:
         self.robot, self.episode, self.parsed, self.source_dock = robot, episode, parsed, source_dock
-        self._links: np.ndarray | None = None
 
-    def __call__(self) -> np.ndarray:
-        if self._links is None:
-            from ..robot.collision import CollisionChecker
+    @functools.cached_property
+    def _joints(self) -> np.ndarray:
+        return np.asarray(self.episode.joint_pos, dtype=np.float64)
 
-            masks = self.parsed.masks
-            arm = masks.moving & (masks.labels == LABEL_ROBOT)
-            checker = CollisionChecker(self.robot, self.source_dock)
-            centres = checker.sphere_centers(np.asarray(self.episode.joint_pos, dtype=np.float64))
-            spheres = checker.spheres
-            self._links = nearest_sphere_links(self.episode.point_cloud, arm, centres, spheres.radius, spheres.link)
-        return self._links
+    @functools.cached_property
+    def point_links(self) -> np.ndarray:
+        """``(T, N) int16`` the link of each arm point (-1: not an arm point): the link of its
+        nearest collision sphere at the recorded joints."""
+        from ..robot.collision import CollisionChecker
+
+        masks = self.parsed.masks
+        arm = masks.moving & (masks.labels == LABEL_ROBOT)
+        checker = CollisionChecker(self.robot, self.source_dock)
+        spheres = checker.spheres
+        centres = checker.sphere_centers(self._joints)
+        return nearest_sphere_links(self.episode.point_cloud, arm, centres, spheres.radius, spheres.link)
+
+    @functools.cached_property
+    def links_inverse(self) -> np.ndarray:
+        """``(T, L, 4, 4)`` the inverse world poses of the links at the recorded joints."""
+        return frames.invert(self.robot.link_poses(self._joints, self.source_dock))
 
 
 class ObservedJoints:
@@ -229,25 +237,19 @@ def synthesize(
     labels = parsed.masks.labels[src]
     has_joints = episode.joint_pos is not None and robot is not None
     mode = robot_points_mode(has_joints, attrs.camera is not None, robot_points)
-    if mode == RobotPoints.LINKWISE:
-        # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
-        # arm points move with their links in every frame (the hand's own motion is ~0 in skills).
-        links = (arm_links or ArmLinks(robot, episode, parsed, source_dock))()[src]
-        arm = links >= 0
-        moving |= arm
     new_ee = dT @ parsed.ee_poses[src]
-    joint_pos = None
-    if has_joints:
-        joint_pos = np.array(gen.joints, dtype=np.float64)
+    joint_pos = np.array(gen.joints, dtype=np.float64) if has_joints else None
     if mode == RobotPoints.LINKWISE:
-        assert joint_pos is not None
+        assert joint_pos is not None  # link-wise mode has joints
+        # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
+        # arm points move with their links in every frame (the hand's own motion is ~0 in skills),
+        # held objects with the hand.
+        arm_links = arm_links or ArmLinks(robot, episode, parsed, source_dock)
+        links = arm_links.point_links[src]
+        arm = links >= 0
         ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)(np.arange(len(src)))
-        # the arm's points move with their links, held objects with the hand
         move_points(pc, moving & ~arm, dT)
-        motion = robot.link_poses(joint_pos, dock) @ frames.invert(
-            robot.link_poses(episode.joint_pos[src].astype(np.float64), source_dock)
-        )
-        move_points_by_link(pc, links, motion)
+        move_points_by_link(pc, links, robot.link_poses(joint_pos, dock) @ arm_links.links_inverse[src])
     else:
         move_points(pc, moving, dT)
     if object_motion is not None:
