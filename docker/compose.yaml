@@ -17,9 +17,12 @@ x-s3-credentials: &s3-credentials
   AWS_SECRET_ACCESS_KEY: ${DOCKANYWHERE_S3_SECRET_KEY:-dockanywhere-secret}
   AWS_DEFAULT_REGION: us-east-1
 
+# What the API and the workers share. The API tokens are the API's alone: a worker parses uploaded files
+# and never authenticates anyone, so a file that makes a parser read its environment finds no token. Both
+# need the object store's keys (the workers read uploads and write artifacts) and the records database.
+# The API validates uploads in a child process that gets none of these variables (service/ingest.py).
 x-dockanywhere-env: &dockanywhere-env
   <<: *s3-credentials
-  DOCKANYWHERE_API_TOKENS: ${DOCKANYWHERE_API_TOKENS:?set DOCKANYWHERE_API_TOKENS=token1,token2}
   DOCKANYWHERE_REDIS_URL: redis://redis:6379/0
   DOCKANYWHERE_STORAGE_URL: s3://${DOCKANYWHERE_BUCKET:-dockanywhere}/artifacts
   DOCKANYWHERE_S3_ENDPOINT_URL: http://s3:9000
@@ -36,7 +39,9 @@ services:
       args:
         PIP_EXTRA_INDEX_URL: ${PIP_EXTRA_INDEX_URL:-}
     image: dockanywhere-api:latest
-    environment: *dockanywhere-env
+    environment:
+      <<: *dockanywhere-env
+      DOCKANYWHERE_API_TOKENS: ${DOCKANYWHERE_API_TOKENS:?set DOCKANYWHERE_API_TOKENS=token1,token2}
     ports:
       - "${DOCKANYWHERE_API_PORT:-8000}:8000"
     volumes:

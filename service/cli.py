@@ -11,7 +11,8 @@ import ctypes
 import os
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from pathlib import Path
 
 from .vocabulary import JobState
 
@@ -113,8 +114,19 @@ def worker_command(concurrency: int = 1) -> list[str]:
     ]
 
 
+def embedded_worker_env(environ: Mapping[str, str], ready: Path) -> dict[str, str]:
+    """The environment of the worker ``serve`` starts: serve's own, less the API tokens (a worker parses
+    uploaded files and needs none), plus where to announce it is ready and whose death ends it."""
+    env = {k: v for k, v in environ.items() if k != "DOCKANYWHERE_API_TOKENS"}
+    return env | {"DOCKANYWHERE_WORKER_READY_FILE": str(ready), "DOCKANYWHERE_WORKER_PARENT_PID": str(os.getpid())}
+
+
 def _embedded_worker_setup() -> None:
-    """In the forked child, before exec: the worker ends with ``serve`` and runs on idle CPU only."""
+    """In the forked child, before exec: the worker ends with ``serve`` and runs on idle CPU only.
+
+    Its own process group, so that ending it after ``serve`` died takes its pool processes and nothing else.
+    """
+    os.setsid()
     _die_with_parent()
     _background_priority()
 
@@ -165,7 +177,7 @@ def cmd_serve(args) -> int:
         settings = settings.model_copy(update={"worker_ready_file": ready})
         supervisor = WorkerSupervisor(
             worker_command(args.concurrency),
-            env=os.environ | {"DOCKANYWHERE_WORKER_READY_FILE": str(ready)},
+            env=embedded_worker_env(os.environ, ready),
             preexec_fn=_embedded_worker_setup,
             # also when the worker died without its shutdown signal: a stale file would say "ready"
             on_exit=lambda: ready.unlink(missing_ok=True),

@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse
 from . import __version__
 from .api import outages
 from .api.deps import AppState
-from .api.limits import BodySizeLimit
+from .api.limits import BodySizeLimit, HeaderLimits
 from .api.routes import datasets, health, jobs, pages
 from .queue import Dispatcher
 from .reaper import Reaper
@@ -80,6 +80,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(
         BodySizeLimit, max_bytes=settings.max_upload_bytes + MULTIPART_OVERHEAD, quoted_limit=settings.max_upload_bytes
     )
+    app.add_middleware(HeaderLimits, max_bytes=settings.max_header_bytes)  # added last: runs first
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:

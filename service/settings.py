@@ -36,6 +36,12 @@ _POSITIVE_FIELDS = (
     "max_upload_bytes",
     "max_unzipped_bytes",
     "max_zip_entries",
+    "max_decoded_bytes",
+    "max_describe_bytes",
+    "max_attribute_bytes",
+    "max_summary_bytes",
+    "ingest_max_memory_bytes",
+    "max_header_bytes",
     "presign_expiry_s",
     "s3_multipart_threshold_bytes",
     "job_soft_time_limit_s",
@@ -78,6 +84,22 @@ class Settings(BaseSettings):
     max_upload_bytes: int = 2 * GiB
     max_unzipped_bytes: int = 8 * GiB
     max_zip_entries: int = 200_000
+    # What an upload may decode to, checked from its arrays' metadata before a chunk is read: the sum of
+    # its chunk grids (chunks x chunk bytes: zarr decodes edge chunks whole), and that sum over the bytes
+    # its chunk files take (the shipped samples compress 1.6x; a zip of all-zero chunks claiming
+    # gigabytes is a decompression bomb).
+    max_decoded_bytes: int = 8 * GiB
+    max_compression_ratio: float = Field(default=1000.0, gt=1)
+    # A description (YAML aliases counted expanded), the `dockanywhere` attribute, and the summary the
+    # records keep for each dataset.
+    max_describe_bytes: int = 256 * 1024
+    max_attribute_bytes: int = 1 * MiB
+    max_summary_bytes: int = 1 * MiB
+    # The child process that validates an upload (service/ingest.py) is killed past these.
+    ingest_max_memory_bytes: int = 2 * GiB
+    ingest_timeout_s: float = Field(default=600.0, gt=0)
+    # Request headers larger than this, in all, are refused with 431 before any route runs.
+    max_header_bytes: int = 16 * 1024
     presign_expiry_s: int = 3600
     s3_multipart_threshold_bytes: int = 8 * MiB
     s3_multipart_chunk_bytes: int = 8 * MiB
@@ -101,6 +123,9 @@ class Settings(BaseSettings):
     # An augment job writes an episode viewer (viewer/episode_<i>.html) for this many of its first
     # output episodes; any other episode's viewer is made when it is first asked for.
     viewer_episodes: int = Field(default=3, ge=0)
+    # When `serve` dies (even by SIGKILL), the worker it started gets this long to finish its task, then
+    # it is killed; the task's step goes stale and is sent again, as after any worker death.
+    embedded_worker_grace_s: float = Field(default=10.0, ge=0)
 
     @field_validator("api_tokens", mode="before")
     @classmethod

@@ -7,6 +7,7 @@ forked pool process opens its own database connections.
 from __future__ import annotations
 
 import contextlib
+import shutil
 import tempfile
 import threading
 import time
@@ -14,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 from dockanywhere.service import keys
 from dockanywhere.service.records import Records
@@ -30,6 +32,10 @@ PROGRESS_EVERY_S = 0.5
 
 class JobCancelled(Exception):
     """The job was cancelled (or finished elsewhere) while this task worked on it."""
+
+
+class DatasetGone(JobCancelled):
+    """The dataset was deleted: work queued or redelivered for it stops, and its cache entry goes."""
 
 
 def active_job(ctx: WorkerContext, job_id: str):
@@ -114,8 +120,23 @@ class WorkerContext:
             extract_zarr_zip(Path(tmp) / "a.zip", Path(tmp) / "x", **limits).rename(dest)
         return dest
 
+    @property
+    def dataset_limits(self) -> dict[str, Any]:
+        """The upload's decoded-size bounds, as ``open_dataset`` takes them (the API validated under the same)."""
+        s = self.settings
+        return {
+            "max_decoded_bytes": s.max_decoded_bytes,
+            "max_compression_ratio": s.max_compression_ratio,
+            "max_attribute_bytes": s.max_attribute_bytes,
+        }
+
     def source_dataset(self, dataset_id: str) -> tuple[Path, Path | None]:
-        """The uploaded dataset's zarr folder and its description file (or None), cached locally."""
+        """The uploaded dataset's zarr folder and its description file (or None), cached locally.
+
+        DatasetGone when its record was deleted (this worker's copy is removed first)."""
+        if not self.records.dataset_exists(dataset_id):
+            shutil.rmtree(self.cache_dir / "datasets" / dataset_id, ignore_errors=True)
+            raise DatasetGone(f"dataset {dataset_id} was deleted")
 
         def build(stage: Path) -> None:
             stage.mkdir()

@@ -37,7 +37,7 @@ from dockanywhere.service.uploads import UploadError
 from kombu.exceptions import OperationalError as BrokerError
 
 from .app import app
-from .context import JobCancelled, get_context
+from .context import DatasetGone, JobCancelled, get_context
 from .jobs import augment as augment_job
 from .jobs import evaluate as evaluate_job
 from .jobs import inspect as inspect_job
@@ -135,6 +135,8 @@ def inspect_dataset(self, dataset_id: str) -> None:
     ctx = get_context()
     try:
         inspect_job.inspect(ctx, dataset_id)
+    except DatasetGone as e:
+        log.info("%s; its inspection is dropped", e)
     except TransientStorageError as e:
         raise self.retry(countdown=_backoff(self.request.retries), exc=e) from None
     except USER_ERRORS as e:

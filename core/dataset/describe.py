@@ -18,7 +18,8 @@ import options::
 base frame at each episode's dock ``meta/base_pose`` (default 0, 0, 0); the importer lifts
 them into the world with ``frames.se2_matrix(base_pose)``. ``frame: world`` (default) takes
 them as world-frame already. Delta semantics are documented in :mod:`.convert`.
-Unknown keys are errors naming the key.
+Unknown keys are errors naming the key. A description may come from an upload, so its size is
+bounded with YAML aliases counted at each use (see :func:`.audit.check_expanded_size`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from typing import Any
 import yaml
 from dockanywhere.core.frames import ROTATION_DIMS
 
+from .audit import MAX_DESCRIBE_BYTES, check_expanded_size, check_file_size
 from .contract import (
     ActionLayout,
     CameraSpec,
@@ -116,22 +118,38 @@ def _parse(d: Any) -> Description:
     return Description(attrs=attrs, frame=frame, **opts)
 
 
-def load_description(source: str | Path | Mapping[str, Any] | Description) -> Description:
-    """Read a description from a YAML file path, a dict, or pass a Description through."""
+def load_description(
+    source: str | Path | Mapping[str, Any] | Description, max_bytes: int = MAX_DESCRIBE_BYTES
+) -> Description:
+    """Read a description from a YAML file path, a dict, or pass a Description through.
+
+    Checks that the file takes at most ``max_bytes`` and that the parsed value (file or dict) is at
+    most ``max_bytes`` with YAML aliases expanded, before interpreting it."""
     if isinstance(source, Description):
         return source
     if isinstance(source, Mapping):
+        check_expanded_size(source, max_bytes, "describe")
         return _parse(source)
     path = Path(source)
     if not path.is_file():
         raise DatasetError(f"describe: no such file {path}")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        first = " ".join(str(e).split())
-        raise DatasetError(f"{path}: not valid YAML ({first})") from None
+    data = _load_yaml(path, max_bytes)
     with key_prefix(f"{path}: "):
         return _parse(data if data is not None else {})
+
+
+def _load_yaml(path: Path, max_bytes: int) -> Any:
+    """The parsed YAML file, its size bounded before and after parsing (aliases counted at each use)."""
+    check_file_size(path, max_bytes, str(path))
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, ValueError) as e:  # ValueError: bad UTF-8, an integer of thousands of digits
+        first = " ".join(str(e).split())
+        raise DatasetError(f"{path}: not valid YAML ({first})") from None
+    except RecursionError:
+        raise DatasetError(f"{path}: not valid YAML (nested too deeply)") from None
+    check_expanded_size(data, max_bytes, str(path))
+    return data
 
 
 def _cols(value: Any, rotation: str, key: str) -> dict[str, Any]:

@@ -1,16 +1,17 @@
 """Open and validate a source dataset; read it episode by episode in the world frame.
 
-:func:`open_dataset` checks everything up front (keys, dtypes, shapes, finiteness chunk by
-chunk so memory stays bounded, episode ends, the attribute or description, chunk files) and
-raises a one-line :class:`DatasetError` naming the key. :meth:`SourceDataset.episode` then
+:func:`open_dataset` checks everything up front (first the group's metadata, before zarr opens
+it, with :mod:`.audit`, since an upload may be hostile; then keys, dtypes, shapes, finiteness
+chunk by chunk so memory stays bounded, episode ends, the attribute or description, chunk files)
+and raises a one-line :class:`DatasetError` naming the key. :meth:`SourceDataset.episode` then
 reads only that episode's slice and returns it with absolute world-frame actions.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
+import math
 import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -20,9 +21,19 @@ from typing import Any
 import numpy as np
 import zarr
 
+from .audit import (
+    MAX_ATTRIBUTE_BYTES,
+    MAX_COMPRESSION_RATIO,
+    MAX_DECODED_BYTES,
+    GroupAudit,
+    audit_group,
+    check_expanded_size,
+    check_file_size,
+)
 from .contract import (
     ATTR_NAME,
     KEY_ACTION,
+    KEY_AGENT_POS,
     KEY_BASE_POSE,
     KEY_ENV_SEED,
     KEY_EPISODE_ENDS,
@@ -132,6 +143,13 @@ def _chunk_slices(arr: zarr.Array, idx: tuple[int, ...]) -> tuple[slice, ...]:
     return tuple(slice(i * c, min((i + 1) * c, s)) for i, c, s in zip(idx, arr.chunks, arr.shape, strict=True))
 
 
+def _row_chunks(rows: range, rest: tuple[int, ...]) -> Iterator[tuple[int, ...]]:
+    """Chunk indices of the chunk rows ``rows`` across the whole grid ``rest`` of the other axes, lazily."""
+    for i in rows:
+        for k in range(math.prod(rest)):
+            yield (i, *_grid_index(k, rest))
+
+
 def _read_rows(key: str, arr: zarr.Array, start: int, stop: int) -> np.ndarray:
     """``arr[start:stop]``; on a decode failure, names the first unreadable chunk."""
     try:
@@ -139,10 +157,8 @@ def _read_rows(key: str, arr: zarr.Array, start: int, stop: int) -> np.ndarray:
     except Exception:
         pass
     c0 = arr.chunks[0]
-    grids = [range(start // c0, (stop - 1) // c0 + 1)] + [
-        range(-(-s // c)) for s, c in zip(arr.shape[1:], arr.chunks[1:], strict=True)
-    ]
-    for idx in itertools.product(*grids):
+    rest = tuple(-(-s // c) for s, c in zip(arr.shape[1:], arr.chunks[1:], strict=True))
+    for idx in _row_chunks(range(start // c0, (stop - 1) // c0 + 1), rest):
         try:
             arr[_chunk_slices(arr, idx)]
         except Exception:
@@ -150,12 +166,24 @@ def _read_rows(key: str, arr: zarr.Array, start: int, stop: int) -> np.ndarray:
     raise DatasetError(f"{key}: cannot read frames {start}..{stop} (corrupt)")
 
 
-def _check_chunks_present(key: str, arr: zarr.Array) -> None:
-    if arr.size == 0 or arr.nchunks_initialized == arr.nchunks:
+def _grid_index(k: int, grid: tuple[int, ...]) -> tuple[int, ...]:
+    """The k-th chunk index of the grid in C order (Python ints: no overflow)."""
+    idx = []
+    for n in reversed(grid):
+        k, i = divmod(k, n)
+        idx.append(i)
+    return tuple(reversed(idx))
+
+
+def _check_chunks_present(key: str, arr: zarr.Array, present: int) -> None:
+    """Checks that all ``arr.nchunks`` chunk files exist, given the ``present`` files inside the grid:
+    when some are missing, one is among the first ``present + 1`` indices, so the walk stops there."""
+    if arr.size == 0 or present >= arr.nchunks:
         return
-    grids = [range(-(-s // c)) for s, c in zip(arr.shape, arr.chunks, strict=True)]
+    grid = tuple(-(-s // c) for s, c in zip(arr.shape, arr.chunks, strict=True))
     prefix = f"{arr.path}/" if arr.path else ""
-    for idx in itertools.product(*grids):
+    for k in range(present + 1):
+        idx = _grid_index(k, grid)
         if prefix + _chunk_key(arr, idx) not in arr.store:
             raise DatasetError(f"{key}: missing chunk {_chunk_key(arr, idx)} (incomplete dataset)")
 
@@ -287,12 +315,15 @@ class SourceDataset:
             yield self.episode(i)
 
 
-def _open_group(p: Path) -> zarr.Group:
+def _check_group_folder(p: Path) -> None:
     if not p.exists():
         raise DatasetError(f"not a zarr group: {p} (does not exist)")
     if not p.is_dir() or not (p / ".zgroup").is_file():
         extra = "; zarr format 3 found, need format 2" if (p / "zarr.json").exists() else ""
         raise DatasetError(f"not a zarr group: {p} (no .zgroup{extra})")
+
+
+def _open_group(p: Path) -> zarr.Group:
     try:
         return zarr.open_group(zarr.DirectoryStore(str(p)), mode="r")
     except Exception as e:
@@ -333,7 +364,9 @@ def _check_dtype(key: str, arr: zarr.Array, want: str) -> None:
     raise DatasetError(f"{key}: dtype {dt}, the contract needs {want}")
 
 
-def _read_attrs(g: zarr.Group) -> dict[str, Any] | None:
+def _read_attrs(g: zarr.Group, p: Path, max_attribute_bytes: int) -> dict[str, Any] | None:
+    if (p / ".zattrs").is_file():
+        check_file_size(p / ".zattrs", max_attribute_bytes, ".zattrs")
     try:
         raw = g.attrs.asdict()
     except Exception as e:
@@ -346,19 +379,36 @@ def _read_attrs(g: zarr.Group) -> dict[str, Any] | None:
             value = json.loads(value)
         except ValueError:
             raise DatasetError(f"{ATTR_NAME}: attribute is a string but not JSON") from None
+    check_expanded_size(value, max_attribute_bytes, ATTR_NAME)
     return value
 
 
 def open_dataset(
-    path: str | os.PathLike[str], description: Description | Mapping[str, Any] | str | Path | None = None
+    path: str | os.PathLike[str],
+    description: Description | Mapping[str, Any] | str | Path | None = None,
+    *,
+    max_decoded_bytes: int = MAX_DECODED_BYTES,
+    max_compression_ratio: float = MAX_COMPRESSION_RATIO,
+    max_attribute_bytes: int = MAX_ATTRIBUTE_BYTES,
 ) -> SourceDataset:
     """Open and validate a dataset.
 
     description: a Description, a dict, or a YAML path (see describe.py); needed when the
     dataset has no ``dockanywhere`` attribute. If both are present they must agree
     (description frame ``world``, same attribute), else DatasetError.
+    Before zarr opens the group its metadata is audited (see audit.py): the arrays read may decode
+    to at most ``max_decoded_bytes``, and to ``max_compression_ratio`` times their chunk files'
+    bytes; each ``.zattrs`` file and the parsed attribute take at most ``max_attribute_bytes``.
     """
     p = Path(path).expanduser().resolve()
+    _check_group_folder(p)
+    audit = audit_group(
+        p,
+        (*_ARRAYS, KEY_AGENT_POS),
+        max_decoded_bytes=max_decoded_bytes,
+        max_compression_ratio=max_compression_ratio,
+        max_attribute_bytes=max_attribute_bytes,
+    )
     g = _open_group(p)
     arrays: dict[str, zarr.Array] = {}
     state_key = _stored_state_key(g)
@@ -394,7 +444,7 @@ def open_dataset(
         _first_nonfinite(KEY_OBJECT_TRANSFORM, _read_rows(KEY_OBJECT_TRANSFORM, arrays[KEY_OBJECT_TRANSFORM], 0, E), 0)
 
     for key in (KEY_POINT_CLOUD, KEY_STATE, KEY_ACTION, KEY_EPISODE_ENDS):
-        _check_chunks_present(key, arrays[key])
+        _check_chunks_present(key, arrays[key], _present(audit, arrays[key]))
     ends = _read_rows(KEY_EPISODE_ENDS, ends_arr, 0, E).astype(np.int64)
     if ends[0] <= 0:
         raise DatasetError(f"{KEY_EPISODE_ENDS}: first end {ends[0]} must be > 0")
@@ -406,7 +456,7 @@ def open_dataset(
     if KEY_BASE_POSE in arrays:
         _first_nonfinite(KEY_BASE_POSE, _read_rows(KEY_BASE_POSE, arrays[KEY_BASE_POSE], 0, E), 0)
 
-    desc, described = _resolve_description(g, p, description)
+    desc, described = _resolve_description(g, p, description, max_attribute_bytes)
     if state_key != KEY_STATE:
         desc = dataclasses.replace(desc, attrs=desc.attrs.replace(state_key=state_key))
     with key_prefix(f"{ATTR_NAME if not described else 'describe'}: "):
@@ -425,10 +475,15 @@ def open_dataset(
     return SourceDataset(p, g, arrays, desc, described)
 
 
+def _present(audit: GroupAudit, arr: zarr.Array) -> int:
+    meta = audit.arrays.get(arr.path)
+    return meta.chunk_files if meta is not None else 0
+
+
 def _resolve_description(
-    g: zarr.Group, p: Path, description: Description | Mapping[str, Any] | str | Path | None
+    g: zarr.Group, p: Path, description: Description | Mapping[str, Any] | str | Path | None, max_attribute_bytes: int
 ) -> tuple[Description, bool]:
-    raw = _read_attrs(g)
+    raw = _read_attrs(g, p, max_attribute_bytes)
     given = load_description(description) if description is not None else None
     if raw is None:
         if given is None:

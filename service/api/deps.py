@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import hmac
 import logging
-from dataclasses import dataclass
+import threading
+import time
+from dataclasses import dataclass, field
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
@@ -19,6 +21,34 @@ from ..vocabulary import JobKind
 log = logging.getLogger(__name__)
 
 
+class RecentRequests:
+    """Keys asked for within the last ``ttl_s`` (thread-safe): work queued for one is not queued again."""
+
+    def __init__(self, ttl_s: float) -> None:
+        self.ttl_s = ttl_s
+        self._seen: dict[object, float] = {}
+        self._lock = threading.Lock()
+
+    def first(self, key: object) -> bool:
+        """True when ``key`` was not asked for within ``ttl_s`` (and it now counts as asked)."""
+        now = time.monotonic()
+        with self._lock:
+            self._seen = {k: t for k, t in self._seen.items() if now - t < self.ttl_s}
+            if key in self._seen:
+                return False
+            self._seen[key] = now
+            return True
+
+    def forget(self, key: object) -> None:
+        with self._lock:
+            self._seen.pop(key, None)
+
+
+# A viewer a worker is making is asked for again (every Retry-After) until it exists; one task each
+# this long, so that a worker that died meanwhile is replaced.
+VIEWER_REQUEST_TTL_S = 120.0
+
+
 @dataclass
 class AppState:
     """What every request handler may use; built once in the app's lifespan."""
@@ -27,6 +57,7 @@ class AppState:
     records: Records
     store: ObjectStore
     dispatcher: Dispatcher
+    viewer_requests: RecentRequests = field(default_factory=lambda: RecentRequests(VIEWER_REQUEST_TTL_S))
 
     def enqueue(self, job: JobRecord) -> bool:
         """Send the job's first task and stamp it; False when the broker is unreachable (the job

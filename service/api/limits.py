@@ -1,4 +1,4 @@
-"""Refuse request bodies over a size limit while they stream in (before any parsing)."""
+"""Refuse oversized request headers and bodies (bodies while they stream in), before any parsing."""
 
 from __future__ import annotations
 
@@ -64,16 +64,46 @@ class BodySizeLimit:
                 await self._refuse(send)
 
     async def _refuse(self, send: Send) -> None:
-        body = json.dumps({"detail": upload_over_limit(self.quoted)}).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 413,
-                "headers": [
-                    (b"content-type", b"application/json"),
-                    (b"content-length", str(len(body)).encode()),
-                    (b"connection", b"close"),
-                ],
-            }
-        )
-        await send({"type": "http.response.body", "body": body})
+        for message in _json_response(413, upload_over_limit(self.quoted)):
+            await send(message)
+
+
+def _json_response(status: int, detail: str) -> tuple[Message, Message]:
+    body = json.dumps({"detail": detail}).encode()
+    start: Message = {
+        "type": "http.response.start",
+        "status": status,
+        "headers": [
+            (b"content-type", b"application/json"),
+            (b"content-length", str(len(body)).encode()),
+            (b"connection", b"close"),
+        ],
+    }
+    return start, {"type": "http.response.body", "body": body}
+
+
+class HeaderLimits:
+    """ASGI middleware: 431 when the request's headers take more than ``max_bytes`` in all, and 400 for
+    a repeated ``Authorization`` header (which of two credentials is meant is ambiguous: RFC 9110 allows
+    no list there, and servers that pick one disagree on which)."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            refusal = self._refusal(scope["headers"])
+            if refusal is not None:
+                for message in _json_response(*refusal):
+                    await send(message)
+                return
+        await self.app(scope, receive, send)
+
+    def _refusal(self, headers: list[tuple[bytes, bytes]]) -> tuple[int, str] | None:
+        size = sum(len(k) + len(v) + 4 for k, v in headers)
+        if size > self.max_bytes:
+            limit = f"the limit of {self.max_bytes} (DOCKANYWHERE_MAX_HEADER_BYTES)"
+            return 431, f"request headers take {size} bytes, over {limit}"
+        if sum(1 for k, _ in headers if k.lower() == b"authorization") > 1:
+            return 400, "more than one Authorization header: send one"
+        return None

@@ -220,6 +220,11 @@ class Records:
             row = conn.execute(query).mappings().first()
         return DatasetRecord(**row) if row else None
 
+    def dataset_exists(self, dataset_id: str) -> bool:
+        """Whether the dataset's record is there (a worker asks before it works on an upload)."""
+        with self._tx() as conn:
+            return conn.execute(select(DATASETS.c.id).where(DATASETS.c.id == dataset_id)).first() is not None
+
     def list_datasets(self, owner: str, limit: int = 50, offset: int = 0) -> tuple[list[DatasetRecord], int]:
         """The owner's datasets, newest first, and how many there are in all."""
         _page(limit, offset)

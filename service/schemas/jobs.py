@@ -26,8 +26,10 @@ def _no_text(v):
     return v
 
 
-# An integer that refuses strings and booleans; bounds go beside it: Annotated[Int, Field(ge=0)].
-Int = Annotated[int, BeforeValidator(_no_text)]
+# Integers refuse strings and booleans: Annotated[int, Field(ge=0), NO_TEXT]. The bounds come before the
+# validator: after a BeforeValidator pydantic publishes them as unknown `ge`/`le` keys of the JSON Schema
+# instead of `minimum`/`maximum`, and clients never see them.
+NO_TEXT = BeforeValidator(_no_text)
 
 
 def _range(v: tuple[float, float], name: str) -> tuple[float, float]:
@@ -40,11 +42,11 @@ class SampleSpec(BaseModel):
     """Sample ``count`` feasible docks per source episode around the target object."""
 
     model_config = ConfigDict(extra="forbid")
-    count: Annotated[Int, Field(ge=1, le=1000)]
+    count: Annotated[int, Field(ge=1, le=1000), NO_TEXT]
     distance_ratio: tuple[Number, Number] = defaults.DISTANCE_RATIO
     bearing_deg: tuple[Number, Number] = defaults.BEARING_DEG
     yaw_deg: tuple[Number, Number] = defaults.YAW_DEG
-    budget: Annotated[Int, Field(ge=1, le=100_000)] | None = None
+    budget: Annotated[int, Field(ge=1, le=100_000), NO_TEXT] | None = None
 
     @model_validator(mode="after")
     def _ranges(self) -> SampleSpec:
@@ -64,10 +66,10 @@ class PlacementSample(BaseModel):
     disc of ``xy_m`` metres and turns within +-``yaw_deg`` about its own centre."""
 
     model_config = ConfigDict(extra="forbid")
-    count: Annotated[Int, Field(ge=1, le=100)]
+    count: Annotated[int, Field(ge=1, le=100), NO_TEXT]
     xy_m: Annotated[float, Field(strict=True, ge=0, le=1, allow_inf_nan=False)] = defaults.PLACEMENT_XY_M
     yaw_deg: Annotated[float, Field(strict=True, ge=0, le=180, allow_inf_nan=False)] = defaults.PLACEMENT_YAW_DEG
-    budget: Annotated[Int, Field(ge=1, le=10_000)] | None = None
+    budget: Annotated[int, Field(ge=1, le=10_000), NO_TEXT] | None = None
 
 
 #: one explicit placement: object name -> [dx m, dy m, dyaw rad] (world, about the object's centre)
@@ -88,7 +90,7 @@ class AugmentOptions(BaseModel):
     threshold: Annotated[float, Field(strict=True, gt=0, lt=2, allow_inf_nan=False)] = parse_defaults.THRESHOLD_M
     anchor: Anchor = parse_defaults.ANCHOR
     fine_motion: bool = parse_defaults.FINE_MOTION
-    boundaries: list[Annotated[Int, Field(ge=0)]] | None = None
+    boundaries: list[Annotated[int, Field(ge=0), NO_TEXT]] | None = None
     scale_frames: bool = frame_defaults.SCALE_FRAMES
     grow_frames: bool = frame_defaults.GROW_FRAMES
     planner: Planner = Planner.RRT_CONNECT
@@ -137,10 +139,10 @@ class AugmentJobCreate(BaseModel):
     # Not nullable: leave a field out instead (the schema's oneOf says which one must be there).
     docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=1000)] = None  # type: ignore[assignment]
     sample: SampleSpec = None  # type: ignore[assignment]
-    seed: Annotated[Int, Field(ge=0, le=2**31 - 1)] = defaults.SEED
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1), NO_TEXT] = defaults.SEED
     episodes: (
         Annotated[
-            list[Annotated[Int, Field(ge=0)]],
+            list[Annotated[int, Field(ge=0), NO_TEXT]],
             Field(
                 min_length=1,
                 max_length=10_000,
@@ -190,10 +192,10 @@ class TrainJobCreate(BaseModel):
     dataset_id: Annotated[str, Field(min_length=1, max_length=64)] = None  # type: ignore[assignment]
     augment_job_id: Annotated[str, Field(min_length=1, max_length=64)] = None  # type: ignore[assignment]
     preset: Literal["dp3", "simple_dp3"] = "simple_dp3"
-    epochs: Annotated[Int, Field(ge=1, le=100_000)] = 100
-    batch_size: Annotated[Int, Field(ge=1, le=4096)] = 128
-    num_points: Annotated[Int, Field(ge=16, le=100_000)] | None = None
-    seed: Annotated[Int, Field(ge=0, le=2**31 - 1)] = 0
+    epochs: Annotated[int, Field(ge=1, le=100_000), NO_TEXT] = 100
+    batch_size: Annotated[int, Field(ge=1, le=4096), NO_TEXT] = 128
+    num_points: Annotated[int, Field(ge=16, le=100_000), NO_TEXT] | None = None
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1), NO_TEXT] = 0
 
     @model_validator(mode="after")
     def _one_source(self) -> TrainJobCreate:
@@ -217,8 +219,8 @@ class EvaluateJobCreate(BaseModel):
     checkpoint_job_id: Annotated[str, Field(min_length=1, max_length=64)]
     task: SimTask = "PickCube-v1"
     docks: Annotated[list[tuple[Number, Number, Number]], Field(min_length=1, max_length=MAX_EVAL_DOCKS)]
-    episodes: Annotated[Int, Field(ge=1, le=MAX_EVAL_EPISODES)] = 10
-    seed: Annotated[Int, Field(ge=0, le=2**31 - 1)] = 0
+    episodes: Annotated[int, Field(ge=1, le=MAX_EVAL_EPISODES), NO_TEXT] = 10
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1), NO_TEXT] = 0
 
     @model_validator(mode="after")
     def _cpu_sized(self) -> EvaluateJobCreate:

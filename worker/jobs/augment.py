@@ -129,7 +129,7 @@ def _publish_part(ctx: WorkerContext, job, part: int, lease: Lease) -> None:
 
 def _compute_part(ctx: WorkerContext, job, part: int, lease: Lease, stage: Path) -> None:
     src_path, desc = ctx.source_dataset(job.params["dataset_id"])
-    source = open_dataset(src_path, desc)
+    source = open_dataset(src_path, desc, **ctx.dataset_limits)
     request = dict(job.params["request"]) | {"episodes": [_episodes(job)[part]]}
     cfg = augment_config_from_request(request)
     validation = _validation(request, src_path)

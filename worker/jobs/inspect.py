@@ -11,6 +11,6 @@ from ..context import WorkerContext
 def inspect(ctx: WorkerContext, dataset_id: str) -> None:
     """Store what ``dockanywhere inspect`` shows in the dataset's record."""
     path, desc = ctx.source_dataset(dataset_id)
-    info = inspect_dataset(open_dataset(path, desc))
+    info = inspect_dataset(open_dataset(path, desc, **ctx.dataset_limits))
     info.pop("path", None)  # a worker's cache path means nothing to the user
     ctx.records.set_dataset_inspect(dataset_id, info, "ready")

@@ -1,28 +1,34 @@
-"""``/v1/datasets``: upload (validated with the core reader) and read back."""
+"""``/v1/datasets``: upload (validated in a child process, see ``service/ingest.py``) and read back."""
 
 from __future__ import annotations
 
 import io
 import logging
-import shutil
 import tempfile
 from pathlib import Path, PurePath
 from typing import Annotated, cast
 
-import yaml
-from dockanywhere.core.dataset import DatasetError, open_dataset
-from dockanywhere.core.sim.record import sim_attrs
 from fastapi import APIRouter, File, Form, HTTPException, Query, Response, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
 
 from ... import keys
-from ...formats import UploadFormat, convert_upload
+from ...formats import UploadFormat
+from ...ingest import (
+    DESCRIBE_FILE,
+    METADATA_FILE,
+    UPLOAD_FILE,
+    ZIP_NAME,
+    IngestLimits,
+    IngestRefused,
+    IngestRequest,
+    validate_upload,
+)
 from ...queue import TASK_INSPECT
 from ...records import DatasetRecord, new_id
 from ...records.store import MAX_OFFSET
 from ...schemas.datasets import DatasetList, DatasetPublic, DatasetSummary, InspectState
 from ...schemas.errors import COMMON, error
-from ...uploads import UploadError, extract_zarr_zip
+from ...settings import Settings
 from ..deps import AppState, OwnerDep, StateDep
 from ..limits import upload_over_limit
 
@@ -60,41 +66,16 @@ def _copy_limited(src, dst: Path, limit: int) -> int:
     return n
 
 
-def _description(text: bytes | None) -> dict | None:
-    if text is None:
-        return None
-    try:
-        desc = yaml.safe_load(text.decode("utf-8"))
-    except (UnicodeDecodeError, yaml.YAMLError) as e:
-        raise _unprocessable(f"describe: not a YAML document ({str(e).splitlines()[0]})") from None
-    except RecursionError:
-        raise _unprocessable("describe: nested too deeply (a description is a flat mapping)") from None
-    if not isinstance(desc, dict):
-        raise _unprocessable("describe: expected a YAML mapping (see tests/data/demogen/*.yaml)")
-    return desc
-
-
-def _summary(source, root: Path) -> dict:
-    """What the API checks requests against later without opening the dataset again."""
-    ends = [int(e) for e in source.episode_ends]
-    return {
-        "episodes": source.num_episodes,
-        "frames": ends[-1],
-        "points_per_frame": source.num_points,
-        "channels": source.channels,
-        "episode_lengths": [b - a for a, b in zip([0, *ends[:-1]], ends, strict=True)],
-        "has_joint_pos": source.has_joint_pos,
-        "has_point_label": source.has_point_label,
-        "attrs": source.attrs.to_dict(),
-        # `validate: sim` and evaluation need scenes the simulator can rebuild (meta/env_seed)
-        "recorded_in_simulator": source.env_seeds is not None,
-        "sim_task": (sim_attrs(root) or {}).get("task"),
-    }
-
-
-def _without_paths(message: str, tmp: Path, name: str) -> str:
-    """The message with this server's temporary folders replaced by the uploaded file's name."""
-    return message.replace(str(tmp / "x"), name).replace(f"{tmp}/", "").replace(str(tmp), name)
+def _limits(s: Settings) -> IngestLimits:
+    return IngestLimits(
+        max_unzipped_bytes=s.max_unzipped_bytes,
+        max_zip_entries=s.max_zip_entries,
+        max_decoded_bytes=s.max_decoded_bytes,
+        max_compression_ratio=s.max_compression_ratio,
+        max_describe_bytes=s.max_describe_bytes,
+        max_attribute_bytes=s.max_attribute_bytes,
+        max_summary_bytes=s.max_summary_bytes,
+    )
 
 
 def _upload_name(upload: UploadFile) -> str:
@@ -109,31 +90,32 @@ def _ingest(
     fmt: str = "zarr",
     metadata: UploadFile | None = None,
 ) -> DatasetRecord:
+    """Copy the upload to a private folder, validate it in the child process, store what it accepted."""
     s = state.settings
     scratch = s.data_dir / "tmp"
     scratch.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=scratch, prefix="upload-") as folder:
         tmp = Path(folder)
-        size = _copy_limited(upload.file, tmp / "upload.zip", s.max_upload_bytes)
+        _copy_limited(upload.file, tmp / UPLOAD_FILE, s.max_upload_bytes)
+        if metadata is not None:
+            _copy_limited(metadata.file, tmp / METADATA_FILE, MAX_DESCRIBE_BYTES)
+        if describe is not None:
+            (tmp / DESCRIBE_FILE).write_bytes(describe)
+        request = IngestRequest(
+            folder=str(tmp),
+            fmt=fmt,
+            upload_name=_upload_name(upload),
+            has_describe=describe is not None,
+            has_metadata=metadata is not None,
+            limits=_limits(s),
+        )
         try:
-            if fmt != "zarr":  # a foreign file: imported, then stored as the zipped zarr it becomes
-                meta = None
-                if metadata is not None:
-                    meta = tmp / "metadata.json"
-                    _copy_limited(metadata.file, meta, MAX_DESCRIBE_BYTES)
-                (tmp / "upload.zip").rename(tmp / "upload.h5")
-                convert_upload(fmt, tmp / "upload.h5", meta, tmp).rename(tmp / "upload.zip")
-                size = (tmp / "upload.zip").stat().st_size
-            root = extract_zarr_zip(
-                tmp / "upload.zip", tmp / "x", max_unzipped_bytes=s.max_unzipped_bytes, max_entries=s.max_zip_entries
-            )
-            source = open_dataset(root, _description(describe))
-        except (UploadError, DatasetError) as e:
-            raise _unprocessable(_without_paths(str(e), tmp, _upload_name(upload))) from None
-        summary = _summary(source, root)
-        shutil.rmtree(tmp / "x", ignore_errors=True)
+            summary = validate_upload(request, max_memory_bytes=s.ingest_max_memory_bytes, timeout_s=s.ingest_timeout_s)
+        except IngestRefused as e:
+            raise _unprocessable(str(e)) from None
+        size = (tmp / ZIP_NAME).stat().st_size
         dataset_id = new_id()
-        state.store.put_file(keys.dataset_zip(dataset_id), tmp / "upload.zip")
+        state.store.put_file(keys.dataset_zip(dataset_id), tmp / ZIP_NAME)
         if describe is not None:
             state.store.put_stream(keys.dataset_describe(dataset_id), io.BytesIO(describe))
     return state.records.create_dataset(

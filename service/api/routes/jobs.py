@@ -258,8 +258,10 @@ def _viewer_on_demand(state: AppState, job: JobRecord, name: str) -> JSONRespons
     if episode >= n:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"job {job.id} has {n} episodes, no episode {episode}")
     try:
-        state.dispatcher.send(TASK_VIEWER, job.id, episode)
+        if state.viewer_requests.first((job.id, episode)):
+            state.dispatcher.send(TASK_VIEWER, job.id, episode)
     except Exception as e:
+        state.viewer_requests.forget((job.id, episode))
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"broker unreachable: {e}") from None
     return JSONResponse(
         {"detail": f"{name} is being made; ask again shortly"},

@@ -51,6 +51,24 @@ def operations(schema: dict, prefix: str = "/v1"):
 # ----- the committed document -----
 
 
+def _subschemas(node):
+    if isinstance(node, dict):
+        yield node
+        for v in node.values():
+            yield from _subschemas(v)
+    elif isinstance(node, list):
+        for v in node:
+            yield from _subschemas(v)
+
+
+def test_bounds_are_json_schema_bounds(schema):
+    """Clients read minimum / maximum; pydantic's own ge / le names mean nothing to them."""
+    unknown = [s for s in _subschemas(schema["components"]["schemas"]) if {"ge", "le", "gt", "lt"} & set(s)]
+    assert not unknown, unknown[:3]
+    seed = schema["components"]["schemas"]["AugmentJobCreate"]["properties"]["seed"]
+    assert (seed["minimum"], seed["maximum"]) == (0, 2**31 - 1)
+
+
 def test_committed_openapi_is_current(export):
     fresh = export.render(export.build_schema())
     assert COMMITTED.exists(), "openapi/openapi.json is missing: run .venv/bin/python scripts/export_openapi.py"
@@ -201,16 +219,19 @@ def test_compose_environment_is_valid_settings(compose):
         env = {k: _substitute(v) for k, v in compose["services"][name]["environment"].items()}
         ours = {k.removeprefix("DOCKANYWHERE_").lower(): v for k, v in env.items() if k.startswith("DOCKANYWHERE_")}
         assert set(ours) <= fields, f"{name}: unknown settings {set(ours) - fields}"
-        for key in ("redis_url", "storage_url", "s3_endpoint_url", "database_url", "api_tokens"):
+        for key in ("redis_url", "storage_url", "s3_endpoint_url", "database_url"):
             assert ours.get(key), f"{name}: DOCKANYWHERE_{key.upper()} is not set"
         s = Settings(_env_file=None, **ours)  # the validators accept every value
-        assert s.resolved_storage_url().startswith("s3://") and s.api_tokens
+        assert s.resolved_storage_url().startswith("s3://")
+        # the tokens are the API's alone: a worker parses uploads and authenticates nobody
+        assert bool(s.api_tokens) == (name == "api"), name
         assert s.resolved_database_url().startswith("postgresql")
         assert env["AWS_ACCESS_KEY_ID"] and env["AWS_SECRET_ACCESS_KEY"]
         bucket = s.resolved_storage_url().split("/")[2]
         init = next(svc for svc in compose["services"].values() if _one_shot(svc))
         assert _substitute(init["environment"]["BUCKET"]) == bucket
-    assert compose["services"]["api"]["environment"] == compose["services"]["worker"]["environment"]
+    api, worker = (dict(compose["services"][n]["environment"]) for n in ("api", "worker"))
+    assert {k: v for k, v in api.items() if k != "DOCKANYWHERE_API_TOKENS"} == worker
 
 
 def _instructions(dockerfile: Path) -> list[tuple[str, str]]:

@@ -59,6 +59,10 @@ def test_viewers_are_written_listed_and_made_on_demand(tmp_path, local_stack):
             every_s=0.5,
         )
         assert "episode 4" in got.text and got.headers["content-type"].startswith("text/html")
+        # every poll while it was made asked for the same page: one render task, not one per GET
+        log = local_stack.log_tail(200_000).splitlines()
+        received = sum("Task dockanywhere.viewer.render[" in line and "] received" in line for line in log)
+        assert received == 1, received
 
         assert c.get(f"/v1/jobs/{job['id']}/artifacts/viewer/episode_{n}.html").status_code == 404
         assert c.get(f"/v1/jobs/{job['id']}/artifacts/viewer/notes.html").status_code == 404
