@@ -161,6 +161,7 @@ def _exit_on_signal(signum, _frame) -> None:
 def cmd_serve(args) -> int:
     import uvicorn
 
+    from .http_limits import bounded_head_protocol
     from .main import create_app
     from .settings import get_settings
 
@@ -187,7 +188,14 @@ def cmd_serve(args) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, _exit_on_signal)
     try:
-        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info", access_log=args.access_log)
+        uvicorn.run(
+            create_app(settings),
+            host=args.host,
+            port=args.port,
+            log_level="info",
+            access_log=args.access_log,
+            http=bounded_head_protocol(settings.max_header_bytes),
+        )
     finally:
         if supervisor is not None:
             supervisor.stop()

@@ -14,6 +14,7 @@ watches the child's resident memory and kills it past ``ingest_max_memory_bytes`
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+log = logging.getLogger(__name__)
 REQUEST_FILE = "ingest-request.json"
 RESULT_FILE = "ingest-result.json"
 # the files of one upload's folder: what the API copies in, and the zipped zarr the child leaves
@@ -119,7 +121,11 @@ def validate_upload(request: IngestRequest, *, max_memory_bytes: int, timeout_s:
     cmd = [sys.executable, "-m", "dockanywhere.service.ingest_child", str(folder / REQUEST_FILE)]
     with open(folder / "ingest-stderr.txt", "w+b") as err:
         proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.DEVNULL, stdout=err, stderr=err, cwd=folder)
-        killed, _ = _watch(proc, max_memory_bytes, timeout_s)
+        t0 = time.monotonic()
+        killed, peak = _watch(proc, max_memory_bytes, timeout_s)
+        log.info(
+            "upload %s: validated in %.1f s, peak %.0f MB", request.upload_name, time.monotonic() - t0, peak / 2**20
+        )
         if killed is not None:
             raise IngestRefused(killed)
         err.seek(0)

@@ -8,9 +8,11 @@ anywhere under the stack's data folder.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import secrets
 import shutil
+import socket
 import time
 from pathlib import Path
 
@@ -196,9 +198,24 @@ def test_duplicate_authorization_is_refused(stack):
     _refused(r, 400, "Authorization")
 
 
-def test_a_megabyte_header_is_refused(stack):
-    r = httpx.get(f"{stack.url}/v1/datasets", headers={"Authorization": "Bearer " + "x" * (1 << 20)})
+def test_a_large_header_is_refused(stack):
+    r = httpx.get(f"{stack.url}/v1/datasets", headers={"Authorization": "Bearer " + "x" * (64 << 10)})
     _refused(r, 431, "DOCKANYWHERE_MAX_HEADER_BYTES")
+
+
+def test_a_huge_head_is_cut_off_while_it_arrives(stack):
+    """The server stops reading a head that never ends: 431 and a closed connection, well before 64 MB."""
+    with socket.create_connection(("127.0.0.1", stack.api_port), timeout=30) as sock:
+        sock.sendall(b"GET /v1/datasets HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer ")
+        sent, answer = 0, b""
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+            while sent < 64 << 20:
+                sock.sendall(b"x" * (1 << 16))
+                sent += 1 << 16
+        with contextlib.suppress(ConnectionResetError):
+            answer = sock.recv(4096)
+    assert sent < 8 << 20, sent
+    assert not answer or answer.startswith(b"HTTP/1.1 431"), answer[:80]
 
 
 def test_the_validator_holds_no_secret(stack):
