@@ -14,6 +14,7 @@ ARTIFACT_DOCK_MAP = "dock_map.png"
 ARTIFACT_LEROBOT = "lerobot.zip"  # with options.export "lerobot"
 ARTIFACT_CHECKPOINT = "checkpoint.zip"
 ARTIFACT_LOSS = "loss.png"
+ARTIFACT_TENSORBOARD = "tensorboard.zip"  # the run's TensorBoard event files
 ARTIFACT_RUN = "run.json"
 ARTIFACT_RESULTS = "results.json"
 MEDIA_TYPES = {
@@ -23,13 +24,14 @@ MEDIA_TYPES = {
     ARTIFACT_LEROBOT: ZIP,
     ARTIFACT_CHECKPOINT: ZIP,
     ARTIFACT_LOSS: PNG,
+    ARTIFACT_TENSORBOARD: ZIP,
     ARTIFACT_RUN: JSON,
     ARTIFACT_RESULTS: JSON,
 }
 OCTET_STREAM = "application/octet-stream"
 # Each kind's artifacts in upload order: the last one is written last, so its presence means the set is complete.
 AUGMENT_ARTIFACTS = (ARTIFACT_DATASET, ARTIFACT_DOCK_MAP, ARTIFACT_REPORT)
-TRAIN_ARTIFACTS = (ARTIFACT_CHECKPOINT, ARTIFACT_LOSS, ARTIFACT_RUN)
+TRAIN_ARTIFACTS = (ARTIFACT_CHECKPOINT, ARTIFACT_LOSS, ARTIFACT_TENSORBOARD, ARTIFACT_RUN)
 EVALUATE_ARTIFACTS = (ARTIFACT_RESULTS,)
 ARTIFACTS = {JobKind.AUGMENT: AUGMENT_ARTIFACTS, JobKind.TRAIN: TRAIN_ARTIFACTS, JobKind.EVALUATE: EVALUATE_ARTIFACTS}
 _VIEWER_NAME = re.compile(r"viewer/episode_(0|[1-9][0-9]{0,8})\.html")

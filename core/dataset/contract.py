@@ -22,7 +22,9 @@ key                        dtype    shape             meaning
 =========================  =======  ================  =========================================
 
 The root attribute ``dockanywhere`` (JSON) is the :class:`DatasetAttrs` below; its
-``to_dict`` gives its exact JSON layout. Rotation codes and all frame
+``to_dict`` gives its exact JSON layout. Besides the validated keys it lists ``task``
+(optional, a string: what the episodes do, e.g. ManiSkill's ``PickCube-v1`` or robomimic's
+``Lift``), which importers and ``sim record`` write and outputs carry unchanged. Rotation codes and all frame
 conventions are those of :mod:`dockanywhere.core.frames`.
 
 Every error a user can cause is a :class:`DatasetError` with a one-line message
@@ -39,7 +41,7 @@ import numpy as np
 from dockanywhere.core.frames import ROTATION_DIMS, matrix_to_rotation, pose_matrix, rotation_to_matrix
 
 from .errors import DatasetError, check_rotation, column_range, floats, key_prefix, only_keys
-from .extensions import extension_paths, merge_extensions, split_extensions
+from .extensions import CARRIED, extension_paths, merge_extensions, split_extensions
 from .specs import BUILTIN_ROBOTS, CameraSpec, ObjectSpec, RobotSpec
 
 __all__ = [
@@ -219,8 +221,9 @@ class DatasetAttrs:
     rotation: rotation code of the state/action rot columns (see frames.ROTATION_DIMS).
     state, action: column layouts; gripper_open / gripper_closed: gripper column values.
     objects: task objects; camera: optional calibrated camera.
-    extensions: the attribute's keys the contract does not list (``core.dataset.extensions``),
-    carried to :meth:`to_dict` unchanged; not part of equality.
+    extensions: the attribute's keys the contract does not validate (``core.dataset.extensions``): the
+    listed :attr:`CARRIED_KEYS` (``task``) and any it does not list, carried to :meth:`to_dict`
+    unchanged; not part of equality. Only the unlisted ones are named in :meth:`extension_warning`.
     state_key: where the state rows are stored, ``data/state`` or DP3's ``data/agent_pos`` (the
     reader sets the source's; writers store them there); not in the JSON attribute, not part of equality.
     """
@@ -235,6 +238,8 @@ class DatasetAttrs:
         "objects",
         "camera",
     )
+    #: listed keys kept as they are, in ``extensions``: ``task`` (a string, what the episodes do)
+    CARRIED_KEYS: ClassVar[tuple[str, ...]] = ("task",)
 
     version: int = CONTRACT_VERSION
     rotation: str
@@ -286,6 +291,14 @@ class DatasetAttrs:
             raise DatasetError("camera: must be a CameraSpec")
         if self.state_key not in STATE_KEYS:
             raise DatasetError(f"state_key: unknown {self.state_key!r} (known: {', '.join(STATE_KEYS)})")
+        task = (self.extensions or {}).get("task")
+        if task is not None and (not isinstance(task, str) or not task.strip()):
+            raise DatasetError(f"task: must be a non-empty string, got {task!r}")
+
+    @property
+    def task(self) -> str | None:
+        """The listed ``task`` key (what the episodes do), or None."""
+        return (self.extensions or {}).get("task")
 
     def replace(self, **changes: Any) -> DatasetAttrs:
         """Copy with fields replaced (validated again)."""
@@ -319,11 +332,15 @@ class DatasetAttrs:
         return extension_paths(self.extensions, attribute_schema())
 
     def extension_warning(self) -> str | None:
-        """One line naming the extension keys (kept, not validated, carried to outputs), or None."""
+        """One line naming the unlisted extension keys (kept, not validated, carried to outputs), or None.
+
+        The line carries no prefix: whoever prints it adds ``dockanywhere: warning: `` once.
+        """
         keys = self.extension_keys
         if not keys:
             return None
-        return f"{ATTR_NAME}: keys the contract does not list are kept and carried unchanged: {', '.join(keys)}"
+        listed = ", ".join(keys)
+        return f"keys of the '{ATTR_NAME}' attribute that the contract does not list are kept and carried: {listed}"
 
     @classmethod
     def from_dict(cls, d: Any) -> DatasetAttrs:
@@ -381,6 +398,7 @@ def attribute_schema() -> dict[str, Any]:
     leaves = dict.fromkeys
     return {
         **leaves(DatasetAttrs.KEYS),
+        **dict.fromkeys(DatasetAttrs.CARRIED_KEYS, CARRIED),
         "state": leaves(ColumnLayout.KEYS),
         "action": leaves(ActionLayout.KEYS),
         "gripper": leaves(("open", "closed")),

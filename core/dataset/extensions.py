@@ -7,9 +7,14 @@ key that is a near miss of a known one at the same level (``rotaion``) is taken
 for a typo and refused with the right name suggested, since silently carrying
 it would drop the setting the user meant to give.
 
-An extension tree mirrors the attribute but holds only the unknown keys: a
-mapping level keeps its unknown keys and the sub-trees of known keys that hold
-any; a list level (``objects``) is a list of per-element trees, one per element.
+Some keys the contract lists without interpreting them (the top-level ``task``,
+which the project's importers write): the schema marks them :data:`CARRIED`. Their
+values travel in the extension tree like unknown keys, so they are carried to
+outputs by the same path, but they are never named in a warning.
+
+An extension tree mirrors the attribute but holds only the unknown and carried
+keys: a mapping level keeps them and the sub-trees of known keys that hold any;
+a list level (``objects``) is a list of per-element trees, one per element.
 """
 
 from __future__ import annotations
@@ -19,9 +24,19 @@ from typing import Any
 
 from .errors import near_miss, unknown_key_error
 
-# A schema level: a mapping {known key: sub-schema or None (a leaf)}, or a one-element
+# A schema level: a mapping {known key: sub-schema, None (a leaf) or CARRIED}, or a one-element
 # list [element schema] for a list of mappings.
 Schema = Mapping[str, Any] | list
+
+
+class _Carried:
+    """Schema marker of a listed key whose value the contract keeps as it is (see the module docstring)."""
+
+    def __repr__(self) -> str:
+        return "CARRIED"
+
+
+CARRIED: Any = _Carried()
 
 
 def split_extensions(raw: Any, schema: Schema, path: str = "") -> tuple[Any, Any]:
@@ -47,6 +62,8 @@ def split_extensions(raw: Any, schema: Schema, path: str = "") -> tuple[Any, Any
             sub = schema[k]
             if sub is None:
                 known[k] = v
+            elif sub is CARRIED:
+                ext[k] = v
             else:
                 known[k], sub_ext = split_extensions(v, sub, f"{path}.{k}" if path else str(k))
                 if sub_ext:
@@ -75,7 +92,7 @@ def merge_extensions(base: Any, ext: Any) -> Any:
 
 
 def extension_paths(ext: Any, schema: Schema, path: str = "") -> list[str]:
-    """Dotted paths of the unknown keys in an extension tree, e.g. ``["camera.convention"]``."""
+    """Dotted paths of the unknown keys in an extension tree, e.g. ``["camera.convention"]`` (carried keys left out)."""
     if not ext:
         return []
     if isinstance(schema, list):
@@ -83,5 +100,7 @@ def extension_paths(ext: Any, schema: Schema, path: str = "") -> list[str]:
     out: list[str] = []
     for k, v in ext.items():
         sub = f"{path}.{k}" if path else str(k)
+        if schema.get(k) is CARRIED:
+            continue
         out += extension_paths(v, schema[k], sub) if schema.get(k) is not None else [sub]
     return out

@@ -3,16 +3,30 @@
 LeRobot's own writer (``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` in the
 standalone ``lerobot-dataset`` package) cannot live beside this project's pins: it brings
 opencv-python-headless < 4.13, which moves numpy back to 2.2, and imports torchvision
-without declaring it. So the layout is written here with pyarrow, as LeRobot writes it:
+without declaring it. So the layout is written here with pyarrow, as LeRobot 0.6 writes it:
 
-* ``meta/info.json``: features, fps, counts, path templates;
-* ``meta/stats.json``: min / max / mean / std / count per feature (point clouds per channel);
+* ``meta/info.json``: only the fields LeRobot's ``DatasetInfo`` knows (features, fps, counts,
+  path templates, robot_type, splits), so loading it warns about nothing;
+* ``meta/stats.json``: per feature of info.json ``min``, ``max``, ``mean``, ``std``, ``count``
+  and the quantiles ``q01`` ... ``q99`` (QUANTILES normalisation needs them), shaped as LeRobot
+  shapes them (:mod:`.lerobot_stats`: per channel for the point cloud, per point slot for labels);
 * ``meta/tasks.parquet``: the task strings (the index) and their ``task_index``;
-* ``meta/episodes/chunk-000/file-000.parquet``: per episode its length, task, frame range
-  and data file, plus ``dockanywhere/dock`` (x, y m, yaw rad), ``dockanywhere/source_episode``,
-  ``dockanywhere/env_seed`` and ``dockanywhere/object_transform`` (the placement: K 4x4
-  world-frame object motions, row-major) when the dataset has them;
+* ``meta/episodes/chunk-000/file-000.parquet``: per episode its length, task, frame range, data
+  file and LeRobot's ``stats/<feature>/<stat>`` columns (the episode's stats, lists of floats),
+  then this project's columns (:data:`EPISODE_COLUMNS`);
 * ``data/chunk-XXX/file-YYY.parquet``: one row per frame, files of about 100 MB.
+
+Where our metadata lives: LeRobot's tools rebuild info.json from ``DatasetInfo`` (dropping
+other fields) and ``aggregate_datasets`` (``lerobot-edit-dataset merge``) creates a fresh
+``meta/``, but they copy the episodes tables row for row with every column. So everything of
+ours is an episode column, which survives a merge; each episode carries its source's attribute:
+
+* ``dockanywhere/dock``: the episode's base pose (x, y m, yaw rad);
+* ``dockanywhere/source_episode``, ``dockanywhere/env_seed``: when the dataset has them;
+* ``dockanywhere/object_transform``: the placement, K 4x4 world-frame object motions, row-major;
+* ``dockanywhere/attribute``: the ``dockanywhere`` attribute as a JSON string.
+
+(LeRobot's ``delete_episodes`` / ``split`` rebuild the rows from its own columns and drop ours.)
 
 LeRobot has no point-cloud feature type: ``observation.point_cloud`` is a float32 ``(N, C)``
 array feature per frame (xyz world m [+ rgb 0-255]), the community's way. The parquet
@@ -33,20 +47,27 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import zarr
 from dockanywhere.core.dataset import DatasetError, SourceDataset, open_dataset
+from dockanywhere.core.sim.record import SIM_ATTR
 from tqdm import tqdm
+
+from .lerobot_stats import DatasetStats, stat_columns
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000  # files per chunk folder
 DATA_FILE_MB = 100
+VIDEO_FILE_MB = 200  # LeRobot's default; no videos are written
 CHUNK_FILE = "chunk-{chunk_index:03d}/file-{file_index:03d}"
 DATA_PATH = "data/" + CHUNK_FILE + ".parquet"
 EPISODES_PATH = "meta/episodes/" + CHUNK_FILE + ".parquet"
 INFO_PATH, STATS_PATH, TASKS_PATH = "meta/info.json", "meta/stats.json", "meta/tasks.parquet"
-KEY_OBJECT_TRANSFORM = "meta/object_transform"
 
 STATE, ACTION, POINT_CLOUD = "observation.state", "action", "observation.point_cloud"
 POINT_LABEL, JOINT_POS = "observation.point_label", "observation.joint_pos"
 INDEX_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+EPISODE_DOCK, EPISODE_SOURCE = "dockanywhere/dock", "dockanywhere/source_episode"
+EPISODE_ENV_SEED, EPISODE_OBJECT_TRANSFORM = "dockanywhere/env_seed", "dockanywhere/object_transform"
+EPISODE_ATTRIBUTE = "dockanywhere/attribute"
+EPISODE_COLUMNS = (EPISODE_DOCK, EPISODE_SOURCE, EPISODE_ENV_SEED, EPISODE_OBJECT_TRANSFORM, EPISODE_ATTRIBUTE)
 
 
 def _column_names(layout, width: int, prefix: str) -> list[str]:
@@ -129,61 +150,15 @@ def _column(values: np.ndarray, typ: pa.DataType) -> pa.Array:
     return pa.ListArray.from_arrays(pa.array(np.arange(0, T * N + 1, N, dtype=np.int32)), inner)
 
 
-class _Stats:
-    """Running min / max / sum / sum of squares per feature, reduced to shape ``reduce_to``."""
-
-    def __init__(self) -> None:
-        self.acc: dict[str, dict[str, Any]] = {}
-
-    def add(self, key: str, values: np.ndarray) -> None:
-        v = np.asarray(values, dtype=np.float64)
-        v = v.reshape(-1, v.shape[-1]) if v.ndim > 1 else v.reshape(-1, 1)
-        a = self.acc.setdefault(
-            key,
-            {
-                "min": np.full(v.shape[1], np.inf),
-                "max": np.full(v.shape[1], -np.inf),
-                "sum": np.zeros(v.shape[1]),
-                "sq": np.zeros(v.shape[1]),
-                "n": 0,
-            },
-        )
-        a["min"] = np.minimum(a["min"], v.min(axis=0))
-        a["max"] = np.maximum(a["max"], v.max(axis=0))
-        a["sum"] += v.sum(axis=0)
-        a["sq"] += (v * v).sum(axis=0)
-        a["n"] += len(v)
-
-    def to_dict(self, frames: dict[str, int]) -> dict[str, dict[str, list]]:
-        out = {}
-        for k, a in self.acc.items():
-            mean = a["sum"] / a["n"]
-            std = np.sqrt(np.maximum(a["sq"] / a["n"] - mean * mean, 0.0))
-            out[k] = {
-                "min": a["min"].tolist(),
-                "max": a["max"].tolist(),
-                "mean": mean.tolist(),
-                "std": std.tolist(),
-                "count": [frames[k]],
-            }
-        return out
-
-
-def _task(src: SourceDataset, task: str | None) -> str:
-    if task:
-        return task
+def default_task(src: SourceDataset) -> str:
+    """The task string of an export without ``--task``: the attribute's ``task``, else a ``name`` it
+    carries, else the task ``sim record`` noted, else the dataset folder's name."""
     ext = src.attrs.extensions or {}
-    return str(ext["task"]) if isinstance(ext.get("task"), str) else src.path.stem
-
-
-def _object_transforms(src: SourceDataset) -> np.ndarray | None:
-    g = zarr.open_group(str(src.path), mode="r")
-    if KEY_OBJECT_TRANSFORM not in g:
-        return None
-    m = np.asarray(g[KEY_OBJECT_TRANSFORM][:], dtype=np.float64)
-    if m.ndim != 4 or m.shape[0] != src.num_episodes or m.shape[2:] != (4, 4):
-        raise DatasetError(f"{KEY_OBJECT_TRANSFORM}: shape {m.shape}, need ({src.num_episodes}, K, 4, 4)")
-    return m.reshape(src.num_episodes, -1)
+    sim = zarr.open_group(str(src.path), mode="r").attrs.get(SIM_ATTR) or {}
+    for value in (src.attrs.task, ext.get("name"), sim.get("task") if isinstance(sim, dict) else None):
+        if isinstance(value, str) and value.strip():
+            return value
+    return src.path.stem
 
 
 def _frame_columns(
@@ -215,9 +190,10 @@ def export_lerobot(
 ) -> dict:
     """Write ``dataset`` as a LeRobot v3 dataset folder ``out``; returns a summary.
 
-    task: the episodes' task string (default: the attribute's ``task`` extension, else the
-    dataset's name). The folder is built under a temporary name beside ``out`` and renamed
-    into place at the end, so ``out`` is never half-written.
+    repo_id: the name to load it by (``LeRobotDataset(repo_id, root=out)``); LeRobot keeps it
+    outside info.json. task: the episodes' task string (default: :func:`default_task`). The
+    folder is built under a temporary name beside ``out`` and renamed into place at the end, so
+    ``out`` is never half-written.
     """
     src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
     if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
@@ -228,106 +204,137 @@ def export_lerobot(
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.partial-{uuid.uuid4().hex}"
     try:
-        summary = _write(src, tmp, repo_id, fps, _task(src, task), progress)
+        summary = _write(src, tmp, fps, task or default_task(src), progress)
         if out.exists() or out.is_symlink():
             shutil.rmtree(out) if out.is_dir() and not out.is_symlink() else out.unlink()
         os.rename(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
-    return summary | {"out": str(out)}
+    return summary | {"out": str(out), "repo_id": repo_id}
 
 
-def _write(src: SourceDataset, root: Path, repo_id: str, fps: int, task: str, progress: bool) -> dict:
+class _DataFiles:
+    """``data/chunk-XXX/file-YYY.parquet`` files of about :data:`DATA_FILE_MB` each, episode by episode."""
+
+    def __init__(self, root: Path, schema: pa.Schema) -> None:
+        self.root, self.schema = root, schema
+        self.writer: pq.ParquetWriter | None = None
+        self.file_index, self.file_bytes = 0, 0
+
+    def write(self, cols: dict[str, np.ndarray]) -> tuple[int, int]:
+        """Append one episode's frame columns; returns its ``(chunk_index, file_index)``."""
+        if self.writer is not None and self.file_bytes > DATA_FILE_MB * 2**20:
+            self.close()
+            self.file_index, self.file_bytes = self.file_index + 1, 0
+        chunk, fidx = divmod(self.file_index, CHUNKS_SIZE)
+        if self.writer is None:
+            path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=fidx)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = pq.ParquetWriter(path, self.schema)
+        columns = [_column(cols[k], self.schema.field(k).type) for k in self.schema.names]
+        self.writer.write_table(pa.table(columns, schema=self.schema))
+        self.file_bytes += sum(v.nbytes for v in cols.values())
+        return chunk, fidx
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+def _episode_row(
+    src: SourceDataset, e: int, ep, task: str, where: tuple[int, int], start: int, ep_stats: dict, extra: dict
+) -> dict[str, Any]:
+    """One row of ``meta/episodes``: LeRobot's columns in its order, then ours (``dockanywhere/...``)."""
+    row: dict[str, Any] = {
+        "episode_index": e,
+        "tasks": [task],
+        "length": ep.num_frames,
+        "data/chunk_index": where[0],
+        "data/file_index": where[1],
+        "dataset_from_index": start,
+        "dataset_to_index": start + ep.num_frames,
+        **stat_columns(ep_stats),
+        "meta/episodes/chunk_index": 0,
+        "meta/episodes/file_index": 0,
+        EPISODE_DOCK: ep.base_pose.tolist(),
+    }
+    if src.source_episodes is not None:
+        row[EPISODE_SOURCE] = int(src.source_episodes[e])
+    if src.env_seeds is not None:
+        row[EPISODE_ENV_SEED] = int(src.env_seeds[e])
+    if extra.get("placements") is not None:
+        row[EPISODE_OBJECT_TRANSFORM] = extra["placements"][e].tolist()
+    row[EPISODE_ATTRIBUTE] = extra["attribute"]
+    return row
+
+
+def _write(src: SourceDataset, root: Path, fps: int, task: str, progress: bool) -> dict:
     feats = features(src)
-    schema = _schema(feats)
-    stats, placements = _Stats(), _object_transforms(src)
+    stats, files = DatasetStats(), _DataFiles(root, _schema(feats))
+    placements = None if src.object_transforms is None else src.object_transforms.reshape(src.num_episodes, -1)
+    extra = {"placements": placements, "attribute": json.dumps(src.attrs.to_dict())}
     episodes: list[dict] = []
-    writer, file_index, file_bytes, start = None, 0, 0, 0
+    start = 0
     try:
         for e in tqdm(range(src.num_episodes), desc="export", unit="ep", disable=not progress):
             ep = src.episode(e)
             cols = _frame_columns(ep, e, start, 0, fps, src.has_point_label, src.has_joint_pos)
-            if writer is not None and file_bytes > DATA_FILE_MB * 2**20:
-                writer.close()
-                writer, file_index, file_bytes = None, file_index + 1, 0
-            chunk, fidx = divmod(file_index, CHUNKS_SIZE)
-            if writer is None:
-                path = root / DATA_PATH.format(chunk_index=chunk, file_index=fidx)
-                path.parent.mkdir(parents=True, exist_ok=True)
-                writer = pq.ParquetWriter(path, schema)
-            writer.write_table(pa.table([_column(cols[k], schema.field(k).type) for k in schema.names], schema=schema))
-            file_bytes += sum(v.nbytes for v in cols.values())
-            for k, v in cols.items():
-                if k not in (POINT_LABEL,):
-                    stats.add(k, v)
-            row = {
-                "episode_index": e,
-                "tasks": [task],
-                "length": ep.num_frames,
-                "data/chunk_index": chunk,
-                "data/file_index": fidx,
-                "dataset_from_index": start,
-                "dataset_to_index": start + ep.num_frames,
-                "meta/episodes/chunk_index": 0,
-                "meta/episodes/file_index": 0,
-                "dockanywhere/dock": ep.base_pose.tolist(),
-            }
-            if src.source_episodes is not None:
-                row["dockanywhere/source_episode"] = int(src.source_episodes[e])
-            if src.env_seeds is not None:
-                row["dockanywhere/env_seed"] = int(src.env_seeds[e])
-            if placements is not None:
-                row["dockanywhere/object_transform"] = placements[e].tolist()
-            episodes.append(row)
+            where = files.write(cols)
+            ep_stats = {k: stats.add(k, v) for k, v in cols.items()}
+            episodes.append(_episode_row(src, e, ep, task, where, start, ep_stats, extra))
             start += ep.num_frames
     finally:
-        if writer is not None:
-            writer.close()
-    _write_meta(root, src, feats, stats.to_dict({k: start for k in feats}), episodes, repo_id, fps, task, file_index)
+        files.close()
+    _histogram_pass(src, stats, episodes, fps)
+    _write_meta(root, src, feats, stats.to_dict(), episodes, fps, task)
     return {
         "format": "lerobot",
-        "repo_id": repo_id,
         "episodes": len(episodes),
         "frames": start,
         "task": task,
-        "data_files": file_index + 1,
+        "data_files": files.file_index + 1,
     }
 
 
+def _histogram_pass(src: SourceDataset, stats: DatasetStats, episodes: list[dict], fps: int) -> None:
+    """Read the episodes again for the features whose dataset quantiles need histograms (large data)."""
+    pending = stats.pending()
+    for e in range(src.num_episodes) if pending else ():
+        ep = src.episode(e)
+        cols = _frame_columns(ep, e, episodes[e]["dataset_from_index"], 0, fps, src.has_point_label, src.has_joint_pos)
+        for k in pending:
+            stats.add_histogram(k, cols[k])
+
+
 def _write_meta(
-    root: Path,
-    src: SourceDataset,
-    feats: dict,
-    stats: dict,
-    episodes: list[dict],
-    repo_id: str,
-    fps: int,
-    task: str,
-    last_file: int,
+    root: Path, src: SourceDataset, feats: dict, stats: dict, episodes: list[dict], fps: int, task: str
 ) -> None:
     meta = root / "meta"
     (meta / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
-    total = episodes[-1]["dataset_to_index"]
     info = {
         "codebase_version": CODEBASE_VERSION,
         "robot_type": src.attrs.robot.name,
         "total_episodes": len(episodes),
-        "total_frames": total,
+        "total_frames": episodes[-1]["dataset_to_index"],
         "total_tasks": 1,
         "chunks_size": CHUNKS_SIZE,
         "data_files_size_in_mb": DATA_FILE_MB,
-        "video_files_size_in_mb": 200,
+        "video_files_size_in_mb": VIDEO_FILE_MB,
         "fps": fps,
         "splits": {"train": f"0:{len(episodes)}"},
         "data_path": DATA_PATH,
         "video_path": None,
         "features": feats,
-        "repo_id": repo_id,
-        "dockanywhere": {"attribute": src.attrs.to_dict(), "source": str(src.path), "data_files": last_file + 1},
     }
     (root / INFO_PATH).write_text(json.dumps(info, indent=2))
-    (root / STATS_PATH).write_text(json.dumps(stats, indent=2))
+    (root / STATS_PATH).write_text(json.dumps({k: {s: v.tolist() for s, v in st.items()} for k, st in stats.items()}))
+    _write_tasks(root, task)
+    pq.write_table(pa.Table.from_pylist(episodes), root / EPISODES_PATH.format(chunk_index=0, file_index=0))
+
+
+def _write_tasks(root: Path, task: str) -> None:
     tasks = pa.table({"task_index": pa.array([0], pa.int64()), "task": pa.array([task])})
     # pandas reads the "task" column back as the index, as LeRobot's load_tasks expects
     pandas_meta = {
@@ -346,4 +353,3 @@ def _write_meta(
         "pandas_version": "2.2.0",
     }
     pq.write_table(tasks.replace_schema_metadata({"pandas": json.dumps(pandas_meta)}), root / TASKS_PATH)
-    pq.write_table(pa.Table.from_pylist(episodes), root / EPISODES_PATH.format(chunk_index=0, file_index=0))

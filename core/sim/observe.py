@@ -60,6 +60,7 @@ def contract_attrs(spec: TaskSpec, camera: dict, rotation: str = "rot6d") -> Dat
     State ``(3 + k + 2)``: TCP xyz, rotation (``k`` columns of ``rotation``), gripper command,
     finger opening. Action ``(3 + k + 1)``: absolute world TCP target, gripper command.
     Robot: the built-in Panda with a zero mount (the dock is the ``panda_link0`` pose).
+    The attribute's ``task`` is the task's env id.
     """
     k = ROTATION_DIMS[rotation]
     return DatasetAttrs(
@@ -69,6 +70,7 @@ def contract_attrs(spec: TaskSpec, camera: dict, rotation: str = "rot6d") -> Dat
         robot=RobotSpec(),
         objects=tuple(ObjectSpec(name=n, label=lab) for n, lab in spec.object_labels().items()),
         camera=_camera_spec(camera),
+        extensions={"task": spec.name},
     )
 
 

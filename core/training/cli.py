@@ -73,6 +73,7 @@ def cmd_train(args) -> int:
             {
                 "run_dir": str(r.run_dir),
                 "checkpoint": str(r.checkpoint),
+                "tensorboard": str(r.tensorboard_dir),
                 "epochs": r.epochs,
                 "steps": r.global_step,
                 "samples_per_s": round(r.samples_per_s, 2),

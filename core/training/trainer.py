@@ -1,7 +1,8 @@
 """Train DP3 on a contract dataset: :func:`train` and :func:`load_policy`.
 
-A run directory ends up with ``checkpoints/`` (see :mod:`.checkpoint`), ``loss.png`` and ``run.json``
-(settings, policy config, metadata with the measured throughput, the latest checkpoint's name).
+A run directory ends up with ``checkpoints/`` (see :mod:`.checkpoint`), ``loss.png``, ``run.json``
+(settings, policy config, metadata with the measured throughput, the latest checkpoint's name) and
+``tensorboard/``, the TensorBoard event files (loss, learning rate, samples/s; see :mod:`.scalars`).
 
 Reproducibility and resuming: the model is initialised from ``seed``; epoch ``e`` shuffles with a
 generator seeded from ``(seed, e)`` and draws diffusion noise / timesteps from another one seeded from
@@ -34,6 +35,7 @@ from .checkpoint import Progress, latest_checkpoint, load_checkpoint, read_train
 from .data import ContractArrays, DP3SequenceDataset, load_contract_arrays, make_dataloader, make_datasets
 from .optim import Optimization, ema_policy, make_optimization, to_device, train_step
 from .plots import plot_loss_curve
+from .scalars import TENSORBOARD_DIR, ScalarLog
 
 ProgressCallback = Callable[[float, str], None]
 RUN_FILE = "run.json"
@@ -79,6 +81,7 @@ class TrainResult:
 
     run_dir: Path
     checkpoint: Path
+    tensorboard_dir: Path  # the event files (``run_dir / "tensorboard"``)
     epochs: int
     global_step: int
     samples_per_s: float
@@ -174,22 +177,30 @@ def _build(settings: TrainSettings, device: torch.device) -> _Run:
     return _Run(settings, device, arrays, train_set, val_set, policy, optim, steps_per_epoch, Progress())
 
 
-def _run_epoch(run: _Run, bar: Any, on_progress: ProgressCallback | None) -> float:
+def _report_every(run: _Run) -> int:
+    """Optimiser steps between progress reports and logged scalars: about 100 per run."""
+    return max(run.total_steps // 100, 1)
+
+
+def _run_epoch(run: _Run, bar: Any, on_progress: ProgressCallback | None, log: ScalarLog) -> float:
     """One pass over the training windows; returns the mean loss and updates ``run.progress``."""
     s, p = run.settings, run.progress
     shuffle = torch.Generator().manual_seed(_derived_seed(s.seed, p.epoch, 0))
     noise = torch.Generator(device=run.device).manual_seed(_derived_seed(s.seed, p.epoch, 1))
     loader = make_dataloader(run.train_set, s.batch_size, True, shuffle, pin_memory=run.device.type == "cuda")
-    report_every = max(run.total_steps // 100, 1)
+    report_every = _report_every(run)
     losses: list[float] = []
+    log.start_epoch()
     t0 = time.perf_counter()
     for batch in loader:
         if p.global_step >= run.total_steps:  # max_steps reached mid-epoch
             break
+        lr = float(run.optim.optimizer.param_groups[0]["lr"])  # what this step is taken with
         loss = train_step(run.policy, to_device(batch, run.device), run.optim, noise)
         losses.append(loss)
         p.global_step += 1
         p.samples_seen += int(batch["action"].shape[0])
+        log.step(p.global_step, loss, int(batch["action"].shape[0]), lr)
         bar.update(1)
         bar.set_postfix(epoch=p.epoch + 1, loss=f"{loss:.4g}")
         if p.global_step % report_every == 0:
@@ -265,6 +276,7 @@ def _write_checkpoint(run: _Run, out_dir: Path) -> Path:
         "metadata": meta,
         "checkpoint": str(ckpt.relative_to(out_dir)),
         "loss_curve": LOSS_PNG,
+        "tensorboard": TENSORBOARD_DIR,
         "status": "done" if run.finished else "running",
     }
     write_json_atomic(out_dir / RUN_FILE, doc, indent=2)
@@ -307,8 +319,6 @@ def train(
     stop after that many optimizer steps (mid-epoch if need be; the LR schedule spans them), so that
     runs on datasets of different sizes can be given the same number of updates.
     """
-    from tqdm import tqdm
-
     settings = TrainSettings(
         dataset_path=str(Path(dataset_path).expanduser().resolve()),
         describe=_jsonable_describe(describe),
@@ -335,27 +345,14 @@ def train(
     if existing is not None:
         _check_resumable(read_train_state(existing)["settings"], settings)
         run.progress = load_checkpoint(existing, run.policy, run.optim)
-    p = run.progress
-    ckpt = existing  # stays the saved one when resuming a run that is already complete
-    with tqdm(
-        total=run.total_steps,
-        initial=min(p.global_step, run.total_steps),
-        unit="step",
-        desc="train dp3",
-        disable=not progress,
-    ) as bar:
-        while not run.finished:
-            p.epoch_train_loss.append(_run_epoch(run, bar, on_progress))
-            p.epoch_val_loss.append(_validate(run))
-            p.epoch += 1
-            if p.epoch % settings.checkpoint_every == 0 or run.finished:
-                ckpt = _write_checkpoint(run, out)
-                _notify(on_progress, p.global_step / run.total_steps, "checkpoint")
+    ckpt = _train_epochs(run, out, existing, progress, on_progress)
     _notify(on_progress, 1.0, "done")
+    p = run.progress
     assert ckpt is not None  # a finished run's last epoch saves one
     return TrainResult(
         run_dir=out,
         checkpoint=ckpt,
+        tensorboard_dir=out / TENSORBOARD_DIR,
         epochs=p.epoch,
         global_step=p.global_step,
         samples_per_s=p.samples_per_s,
@@ -363,6 +360,39 @@ def train(
         final_val_loss=p.epoch_val_loss[-1],
         metadata=_metadata(run),
     )
+
+
+def _train_epochs(
+    run: _Run, out: Path, ckpt: Path | None, progress: bool, on_progress: ProgressCallback | None
+) -> Path | None:
+    """Epochs until the run is finished, checkpointing as the settings say; returns the last checkpoint
+    (``ckpt``, the one resumed from, when nothing was left to do). Scalars go to ``out/tensorboard``."""
+    from tqdm import tqdm
+
+    p, s = run.progress, run.settings
+    if run.finished:
+        return ckpt
+    log = ScalarLog(out / TENSORBOARD_DIR, _report_every(run), resumed_at=p.global_step)
+    bar = tqdm(
+        total=run.total_steps,
+        initial=min(p.global_step, run.total_steps),
+        unit="step",
+        desc="train dp3",
+        disable=not progress,
+    )
+    try:
+        while not run.finished:
+            p.epoch_train_loss.append(_run_epoch(run, bar, on_progress, log))
+            p.epoch_val_loss.append(_validate(run))
+            p.epoch += 1
+            log.epoch(p.global_step, p.epoch_train_loss[-1], p.epoch_val_loss[-1])
+            if p.epoch % s.checkpoint_every == 0 or run.finished:
+                ckpt = _write_checkpoint(run, out)
+                _notify(on_progress, p.global_step / run.total_steps, "checkpoint")
+    finally:
+        bar.close()
+        log.close()
+    return ckpt
 
 
 def load_policy(run_dir: str | Path, device: str | torch.device = "cpu", use_ema: bool = True) -> DP3Policy:

@@ -1,7 +1,8 @@
 """A train job: DP3 on an uploaded dataset or on an augment job's output.
 
 Artifacts: ``checkpoint.zip`` (the last checkpoint: safetensors + JSON, no
-pickle), ``loss.png`` and, last, ``run.json``. The run folder lives in the
+pickle), ``loss.png``, ``tensorboard.zip`` (the run's TensorBoard event files)
+and, last, ``run.json``. The run folder lives in the
 worker's cache under the job id, so a redelivered job resumes from its last
 checkpoint instead of starting again (``train(resume=True)``). A job whose
 ``run.json`` is stored only reads it back and is marked succeeded.
@@ -16,6 +17,7 @@ from typing import Any
 
 from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.training import train
+from dockanywhere.core.training.scalars import TENSORBOARD_DIR
 from dockanywhere.service import keys
 from dockanywhere.service.queue import STEP_RUN
 from dockanywhere.service.uploads import zip_directory
@@ -88,8 +90,11 @@ def _compute(ctx: WorkerContext, job, lease: Lease) -> None:
         run_file = _public_run(run_dir / keys.ARTIFACT_RUN, data, p, ctx.settings.data_dir, tmp / keys.ARTIFACT_RUN)
         shutil.copy2(run_file, ckpt / keys.ARTIFACT_RUN)
         zip_directory(ckpt, tmp / keys.ARTIFACT_CHECKPOINT)
+        result.tensorboard_dir.mkdir(parents=True, exist_ok=True)  # a run finished before it kept scalars
+        zip_directory(result.tensorboard_dir, tmp / keys.ARTIFACT_TENSORBOARD, root=TENSORBOARD_DIR)
         ctx.store.put_file(keys.artifact(job.id, keys.ARTIFACT_CHECKPOINT), tmp / keys.ARTIFACT_CHECKPOINT)
         ctx.store.put_file(keys.artifact(job.id, keys.ARTIFACT_LOSS), run_dir / keys.ARTIFACT_LOSS)
+        ctx.store.put_file(keys.artifact(job.id, keys.ARTIFACT_TENSORBOARD), tmp / keys.ARTIFACT_TENSORBOARD)
         ctx.store.put_file(keys.artifact(job.id, keys.ARTIFACT_RUN), run_file)  # last: the set is complete
     shutil.rmtree(run_dir, ignore_errors=True)
 

@@ -81,6 +81,7 @@ def test_augment_keeps_extensions(extended, tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
     warnings = [line for line in res.stderr.splitlines() if line.startswith("dockanywhere: warning:")]
     assert len(warnings) == 1 and all(p in warnings[0] for p in PATHS), res.stderr
+    assert res.stderr.count("dockanywhere:") == 1, res.stderr  # one prefix, none inside the message
     written = zarr.open_group(str(out), mode="r").attrs[ATTR_NAME]
     for key, value in TOP.items():
         assert written[key] == value
@@ -89,6 +90,16 @@ def test_augment_keeps_extensions(extended, tmp_path: Path) -> None:
     report = json.loads(rep.read_text())
     assert report["warnings"] == [line.removeprefix("dockanywhere: warning: ") for line in warnings]
     assert sorted(open_dataset(out).attrs.extension_keys) == sorted(PATHS)
+
+
+def test_listed_task_is_carried_without_a_warning(extended) -> None:
+    path, attr = extended
+    d = DatasetAttrs.from_dict(attr).replace(extensions=None).to_dict() | {"task": "hang the mug"}
+    attrs = DatasetAttrs.from_dict(d)
+    assert attrs.task == "hang the mug" and attrs.extension_keys == [] and attrs.extension_warning() is None
+    assert attrs.to_dict()["task"] == "hang the mug"
+    with pytest.raises(DatasetError, match="task: must be a non-empty string"):
+        DatasetAttrs.from_dict({**d, "task": 3})
 
 
 def test_extensions_in_camera_and_objects_round_trip(extended) -> None:

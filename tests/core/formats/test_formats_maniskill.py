@@ -83,7 +83,8 @@ def test_import_maps_every_field(recorded, imported) -> None:
     np.testing.assert_array_equal(ds.env_seeds, [meta["episodes"][0]["episode_seed"]])
     np.testing.assert_allclose(ds.base_poses, [[-0.615, 0, 0]], atol=1e-6)
     assert [o.to_dict() for o in ds.attrs.objects] == [{"name": "cube", "label": 2}]
-    assert ds.attrs.extensions == {"task": TASK} and ds.attrs.camera is not None
+    assert ds.attrs.task == TASK and ds.attrs.camera is not None
+    assert ds.attrs.extension_warning() is None  # the contract lists what the importer writes
     ep = ds.episode(0)
     with h5py.File(recorded) as f:
         g = f["traj_0"]
@@ -114,8 +115,8 @@ def test_round_trip_augment_and_replay(imported, tmp_path) -> None:
     report = augment(
         src, out, AugmentConfig(sample=SampleSpec(count=2), actions=ActionConfig(scale_frames=True)), progress=False
     )
-    assert len(report["episodes"]) >= 1
-    assert open_dataset(out).attrs.extensions == {"task": TASK}
+    assert len(report["episodes"]) >= 1 and "warnings" not in report
+    assert open_dataset(out).attrs.task == TASK
     rep = replay(out, TASK, tmp_path / "replay.json", reference=None)
     assert rep["overall"]["success"] == len(report["episodes"]), rep["overall"]
 

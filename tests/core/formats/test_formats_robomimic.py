@@ -89,7 +89,7 @@ def test_point_cloud_demos_import(tmp_path: Path, demos) -> None:
     assert res.returncode == 0, res.stderr
     ds = open_dataset(out)
     assert ds.num_episodes == 2 and ds.num_points == 256 and ds.channels == 6
-    assert ds.attrs.extensions == {"task": "Lift"}
+    assert ds.attrs.task == "Lift" and ds.attrs.extension_warning() is None  # the contract lists it
     np.testing.assert_allclose(ds.base_poses, [[-0.56, 0, 0]] * 2)
     for i, d in enumerate(demos):
         ep = ds.episode(i)

@@ -13,7 +13,9 @@ from dockanywhere.core.policies.dp3 import DP3Policy
 from dockanywhere.core.policies.dp3.configuration import CPU_OVERRIDES
 from dockanywhere.core.training import bench_training, latest_checkpoint, load_contract_arrays, load_policy, train
 from dockanywhere.core.training.evaluate import open_loop_errors
+from dockanywhere.core.training.scalars import SCALAR_TAGS, TAG_LOSS, TAG_LR, TAG_SAMPLES_PER_S, TENSORBOARD_DIR
 from safetensors.torch import load_file
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 torch.set_num_threads(1)
 
@@ -53,6 +55,13 @@ class Interrupt(Exception):
     pass
 
 
+def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of a run's event files, read back with TensorBoard's own reader: tag -> (step, value)."""
+    acc = EventAccumulator(str(run_dir / TENSORBOARD_DIR))
+    acc.Reload()
+    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
     """A tiny run trained for 4 epochs without interruption (checkpoints at epochs 2 and 4)."""
@@ -67,8 +76,8 @@ def test_run_directory_contents(finished_run):
     assert result.epochs == 4 and result.global_step > 0 and result.final_val_loss is not None
     ckpts = sorted(p.name for p in (out / "checkpoints").iterdir() if p.is_dir())
     assert ckpts == ["epoch_000002", "epoch_000004"] and latest_checkpoint(out).name == "epoch_000004"
-    files = {p.suffix for p in out.rglob("*") if p.is_file()}
-    assert files <= {".json", ".safetensors", ".png"}  # no pickle anywhere
+    files = {p.suffix for p in out.rglob("*") if p.is_file() and TENSORBOARD_DIR not in p.relative_to(out).parts}
+    assert files <= {".json", ".safetensors", ".png"}  # no pickle anywhere (event files are protobuf records)
     assert (out / "loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     run = json.loads((out / "run.json").read_text())
     assert run["status"] == "done" and run["checkpoint"] == "checkpoints/epoch_000004"
@@ -77,6 +86,22 @@ def test_run_directory_contents(finished_run):
     fractions = [f for f, _ in events]
     assert events[0] == (0.0, "load") and events[-1] == (1.0, "done")
     assert fractions == sorted(fractions) and [s for _, s in events].count("checkpoint") == 2
+
+
+def test_tensorboard_scalars_beside_the_checkpoints(finished_run):
+    out, result, _ = finished_run
+    assert result.tensorboard_dir == out / TENSORBOARD_DIR and (out / "checkpoints").is_dir()
+    assert [p.name.startswith("events.out.tfevents.") for p in result.tensorboard_dir.iterdir()] == [True]
+    got = scalars(out)
+    assert set(got) == set(SCALAR_TAGS)
+    steps = [s for s, _ in got[TAG_LOSS]]
+    assert steps == sorted(set(steps)) and steps[-1] == result.global_step
+    assert [s for s, _ in got[TAG_LR]] == steps and all(v > 0 for _, v in got[TAG_SAMPLES_PER_S])
+    assert [s for s, _ in got["epoch/train_loss"]][-1] == result.global_step and len(got["epoch/val_loss"]) == 4
+    assert got["epoch/train_loss"][-1][1] == pytest.approx(result.final_train_loss, rel=1e-6)
+    warm_up = TINY["lr_warmup_steps"]
+    assert got[TAG_LR][0][1] < got[TAG_LR][warm_up][1]  # cosine warm-up, then decay
+    assert json.loads((out / "run.json").read_text())["tensorboard"] == TENSORBOARD_DIR
 
 
 def test_loaded_checkpoint_gives_identical_actions(finished_run):
@@ -99,12 +124,15 @@ def test_loaded_checkpoint_gives_identical_actions(finished_run):
 def test_resume_continues_from_saved_step_and_matches_uninterrupted(finished_run, tmp_path):
     full_dir, full, _ = finished_run
 
-    def stop_at_first_checkpoint(fraction, stage):
-        if stage == "checkpoint":
+    stages = []
+
+    def stop_after_first_checkpoint(fraction, stage):  # mid-epoch, with steps logged past the checkpoint
+        stages.append(stage)
+        if stage == "train" and "checkpoint" in stages:
             raise Interrupt
 
     with pytest.raises(Interrupt):
-        train(MUG, tmp_path, on_progress=stop_at_first_checkpoint, **_run_kwargs())
+        train(MUG, tmp_path, on_progress=stop_after_first_checkpoint, **_run_kwargs())
     saved = json.loads((latest_checkpoint(tmp_path) / "train_state.json").read_text())
     assert saved["epoch"] == 2 and saved["global_step"] == full.global_step // 2
 
@@ -128,6 +156,8 @@ def test_resume_continues_from_saved_step_and_matches_uninterrupted(finished_run
     sa = json.loads((full_dir / "checkpoints" / "epoch_000004" / "train_state.json").read_text())
     sb = json.loads((tmp_path / "checkpoints" / "epoch_000004" / "train_state.json").read_text())
     assert sa["lr_scheduler"] == sb["lr_scheduler"] and sa["ema"] == sb["ema"]
+    # the steps logged after the checkpoint by the interrupted process are purged: one curve, the same one
+    assert scalars(tmp_path)[TAG_LOSS] == scalars(full_dir)[TAG_LOSS]
 
 
 def test_tiny_model_overfits_two_real_episodes_under_1cm(tmp_path):

@@ -145,7 +145,7 @@ def test_augment_train_evaluate_chain(tmp_path, local_stack):
         assert job["state"] == "succeeded", (job, stack.log_tail())
         assert job["result"]["steps"] >= 1 and job["result"]["samples_per_s"] > 0
         names = {a["name"] for a in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
-        assert names == {"checkpoint.zip", "loss.png", "run.json"}
+        assert names == {"checkpoint.zip", "loss.png", "tensorboard.zip", "run.json"}
         (tmp_path / "ckpt.zip").write_bytes(c.get(f"/v1/jobs/{job['id']}/artifacts/checkpoint.zip").content)
         with zipfile.ZipFile(tmp_path / "ckpt.zip") as z:
             z.extractall(tmp_path / "ckpt")

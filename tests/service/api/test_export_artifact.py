@@ -31,7 +31,7 @@ def test_lerobot_artifact(tmp_path, local_stack):
         assert bad.status_code == 422
     zipfile.ZipFile(io.BytesIO(r.content)).extractall(tmp_path / "lerobot")
     info = json.loads((tmp_path / "lerobot" / "meta" / "info.json").read_text())
-    assert info["codebase_version"] == "v3.0" and info["repo_id"] == f"local/{job['id']}"
+    assert info["codebase_version"] == "v3.0" and "repo_id" not in info  # LeRobot's DatasetInfo has no such field
     assert info["total_episodes"] == len(report["episodes"])
     assert info["total_frames"] == report["episodes"][-1]["frames"][1]
     episodes = pq.read_table(tmp_path / "lerobot" / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
