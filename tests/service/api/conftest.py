@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -157,6 +158,17 @@ def stack_env(root: Path, redis_url: str | None, **extra: str) -> dict[str, str]
     if redis_url:
         env["DOCKANYWHERE_REDIS_URL"] = redis_url
     return env | extra
+
+
+@contextmanager
+def api_only(root: Path, **extra: str) -> Iterator[Stack]:
+    """The API alone (embedded broker, local store, no worker) for a module's requests, stopped after."""
+    s = Stack(root, stack_env(root, None, **extra))
+    s.start_api()
+    try:
+        yield s
+    finally:
+        s.stop()
 
 
 @pytest.fixture

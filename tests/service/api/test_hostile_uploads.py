@@ -14,6 +14,7 @@ import secrets
 import shutil
 import socket
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
@@ -21,7 +22,7 @@ import httpx
 import numpy as np
 import pytest
 import zarr
-from conftest import MUG, SPECS, Stack, stack_env, upload, wait_until, zip_dataset
+from conftest import MUG, SPECS, Stack, api_only, upload, wait_until, zip_dataset
 from numcodecs import Blosc
 
 MAX_API_RSS = 500 << 20
@@ -36,12 +37,9 @@ def canary(tmp_path_factory) -> tuple[Path, bytes]:
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory) -> Stack:
-    root = tmp_path_factory.mktemp("hostile")
-    s = Stack(root, stack_env(root, None))
-    s.start_api()
-    yield s
-    s.stop()
+def stack(tmp_path_factory) -> Iterator[Stack]:
+    with api_only(tmp_path_factory.mktemp("hostile")) as s:
+        yield s
 
 
 def _peak_rss(pid: int) -> int:

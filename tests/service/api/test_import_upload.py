@@ -3,24 +3,22 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
 import httpx
 import numpy as np
 import pytest
-from conftest import Stack, stack_env
+from conftest import Stack, api_only
 
 T, P = 10, 400
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory) -> Stack:
-    root = tmp_path_factory.mktemp("import-upload")
-    s = Stack(root, stack_env(root, None))
-    s.start_api()
-    yield s
-    s.stop()
+def stack(tmp_path_factory) -> Iterator[Stack]:
+    with api_only(tmp_path_factory.mktemp("import-upload")) as s:
+        yield s
 
 
 def robomimic_file(path: Path) -> Path:
