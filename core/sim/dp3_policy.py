@@ -1,20 +1,24 @@
-"""DP3 in the closed loop: the :class:`~.evaluate.Policy` a trained run plays in ManiSkill.
+"""DP3 in the closed loop: the :class:`~.evaluate.ChunkPolicy` a trained run plays in ManiSkill.
 
-Each call observes one frame, keeps DP3's observation history (``n_obs_steps``) and
-hands out the predicted action chunk one row per step (``n_action_steps``), so the
-history is always of consecutive frames, as in training. The actions are the
-training dataset's contract rows (absolute world targets), which the evaluation
-loop converts to the base frame of the robot.
+Each ``act`` answers with the predicted action chunk ``(n_action_steps, Da)``, which the
+evaluation loop executes open loop. The policy declares its history (``n_obs_steps``): it is
+given the observations of the last ``n_obs_steps - 1`` steps of each chunk (``observe``) and
+stacks them with ``act``'s own, so the history is always of consecutive frames, as in training
+(at the reset, the first frame repeated). The actions are the training dataset's contract rows
+(absolute world targets), which the evaluation loop converts to the base frame of the robot.
 """
 
 from __future__ import annotations
 
 import json
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from dockanywhere.core.dataset import DatasetAttrs
+from dockanywhere.core.policies.constants import ACTION, OBS_POINT_CLOUD, OBS_STATE
 
 RUN_FILE = "run.json"
 
@@ -26,31 +30,66 @@ def _run_json(path: Path) -> dict:
     raise ValueError(f"{path}: no {RUN_FILE} (a training run directory or its checkpoint.zip, unpacked)")
 
 
+@dataclass
+class _Frame:
+    """One observed step: cloud ``(N, 3) float32`` world m, agent_pos ``(Ds,) float32``, and the
+    cloud's subsample to the model's point count ``(n, 3) float32`` once drawn."""
+
+    cloud: np.ndarray
+    agent_pos: np.ndarray
+    points: np.ndarray | None = None
+
+
 class DP3SimPolicy:
     """One episode of a DP3 policy. obs ``point_cloud (N, 3|6)`` world m, ``agent_pos (Ds,)`` ->
-    one action row ``(Da,)``. The cloud is subsampled to the model's point count with a fixed seed."""
+    an action chunk ``(n_action_steps, Da) float32`` (see module doc).
+
+    A cloud with more points than the model's is subsampled to its count by a random draw without
+    replacement (rng seeded by ``seed``), once per frame and only when the frame is first stacked
+    for a prediction: frames observed but dropped from the history draw nothing, so the draws,
+    and the actions, do not depend on how many steps were observed beyond the history.
+    """
 
     def __init__(self, policy, num_points: int, seed: int = 0) -> None:
         import torch
 
         self.policy, self.num_points = policy, num_points
+        self.n_obs_steps = int(policy.config.n_obs_steps)
         self.device = next(policy.parameters()).device
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
-        policy.reset()
+        self.history: deque[_Frame] = deque(maxlen=self.n_obs_steps)
+
+    def observe(self, obs: dict[str, np.ndarray]) -> None:
+        """Add one step's observation to the history (the first one fills it, as training pads)."""
+        frame = _Frame(
+            np.asarray(obs["point_cloud"], dtype=np.float32)[:, :3], np.asarray(obs["agent_pos"], dtype=np.float32)
+        )
+        if not self.history:
+            self.history.extend([frame] * self.n_obs_steps)
+        else:
+            self.history.append(frame)
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         import torch
 
-        pc = np.asarray(obs["point_cloud"], dtype=np.float32)[:, :3]
-        if len(pc) > self.num_points:
-            pc = pc[np.sort(self.rng.choice(len(pc), self.num_points, replace=False))]
+        self.observe(obs)
+        pc = np.stack([self._points(f) for f in self.history])  # (n_obs_steps, n, 3)
+        state = np.stack([f.agent_pos for f in self.history])  # (n_obs_steps, Ds)
         batch = {
-            "point_cloud": torch.from_numpy(pc)[None].to(self.device),
-            "agent_pos": torch.from_numpy(np.asarray(obs["agent_pos"], dtype=np.float32))[None].to(self.device),
+            OBS_POINT_CLOUD: torch.from_numpy(pc)[None].to(self.device),
+            OBS_STATE: torch.from_numpy(state)[None].to(self.device),
         }
         with torch.no_grad():
-            return self.policy.select_action(batch, generator=self.generator)[0].cpu().numpy()
+            return self.policy.predict_action(batch, generator=self.generator)[ACTION][0].cpu().numpy()
+
+    def _points(self, frame: _Frame) -> np.ndarray:
+        if frame.points is None:
+            pc = frame.cloud
+            if len(pc) > self.num_points:
+                pc = pc[np.sort(self.rng.choice(len(pc), self.num_points, replace=False))]
+            frame.points = pc
+        return frame.points
 
 
 def dp3_factory(run: str | Path, device: str = "cpu") -> tuple[Callable, DatasetAttrs, int]:

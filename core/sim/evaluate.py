@@ -7,7 +7,19 @@ A policy sees what a dataset holds and answers with what a dataset holds:
   dataset's ``state`` layout), ``"point_label": (N,) uint8``, ``"joint_pos": (7,) float32}``
   (the last two are simulator privileges a learned policy should not need);
 * action: ``(Da,)`` or ``(K, Da)`` contract action rows (absolute world TCP target + gripper,
-  the dataset's ``action`` layout); ``K`` rows are executed one per step (action chunks).
+  the dataset's ``action`` layout); ``K`` rows are executed one per step, open loop (action
+  chunks), and the policy is asked again after the last of them.
+
+Policy: ``act(obs) -> (Da,) | (K, Da)`` is all a policy needs (:class:`Policy`); it then sees a
+rendered observation on every step. A policy with an observation history declares what it reads
+(:class:`ChunkPolicy`): an attribute ``n_obs_steps: int >= 1`` (its history length, the current
+step included) and ``observe(obs) -> None`` (an observation of a step it is not asked on). After
+``act`` returns ``K`` rows, the loop calls ``observe`` on (at least) the last ``n_obs_steps - 1``
+steps of the chunk, in step order, and ``act`` again on the step after it; the other steps' sensors
+are not rendered at all (``capture="read"``; ``"every"`` renders and observes every step). So
+the observations such a policy holds at each ``act`` are its last ``n_obs_steps`` consecutive
+ones (fewer only right after the reset), exactly as with every-step capture, provided it keeps
+just the last ``n_obs_steps`` of what it is given.
 
 A ``policy_factory(context) -> Policy`` is called once per episode, right after the seeded
 reset, with an :class:`EpisodeContext` (task, dock, seed, attribute and the env itself, which
@@ -38,6 +50,24 @@ class Policy(Protocol):
     """Maps one observation (see module doc) to contract action rows ``(Da,)`` or ``(K, Da)``."""
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+@runtime_checkable
+class ChunkPolicy(Policy, Protocol):
+    """A Policy that reads only its last ``n_obs_steps`` observations at each ``act`` (see module doc).
+
+    ``observe(obs)`` hands it an observation (same dict as ``act``'s) of a step inside a chunk;
+    it must keep at most the last ``n_obs_steps`` (``act``'s own included) and return nothing.
+    """
+
+    n_obs_steps: int
+
+    def observe(self, obs: dict[str, np.ndarray]) -> None: ...
+
+
+#: ``capture`` values: render the sensors only on steps whose observation is read, or on every step
+CAPTURE_READ, CAPTURE_EVERY = "read", "every"
+CAPTURE_MODES = (CAPTURE_READ, CAPTURE_EVERY)
 
 
 @dataclass
@@ -158,12 +188,17 @@ def run_policy_episode(
     *,
     record: bool = False,
     objects: dict | None = None,
+    capture: str = CAPTURE_READ,
 ) -> dict:
     """One closed-loop episode; ``{success, steps}`` (success at any step, by ``success``: a
-    :data:`~.success.SUCCESS_MODES` mode). With
-    ``record``, also ``frames``: what was observed and done at every step, dataset-shaped
-    (point_cloud ``(T, N, C) f32`` world, point_label ``(T, N) u8``, state ``(T, Ds) f32``,
-    joint_pos ``(T, 7) f32``, action ``(T, Da) f32`` world targets)."""
+    :data:`~.success.SUCCESS_MODES` mode). capture: :data:`CAPTURE_READ` renders the sensors only
+    for the observations the policy reads (a :class:`ChunkPolicy`'s last ``n_obs_steps`` of each
+    chunk; any other policy's every step), :data:`CAPTURE_EVERY` on every step. With
+    ``record`` (which renders every step), also ``frames``: what was observed and done at every step,
+    dataset-shaped (point_cloud ``(T, N, C) f32`` world, point_label ``(T, N) u8``, state ``(T, Ds)
+    f32``, joint_pos ``(T, 7) f32``, action ``(T, Da) f32`` world targets)."""
+    if capture not in CAPTURE_MODES:
+        raise ValueError(f"capture: one of {', '.join(CAPTURE_MODES)}, got {capture!r}")
     obs, _ = reset(env, seed, dock, objects)
     check = SuccessCheck(success)
     check.start(env)
@@ -171,32 +206,28 @@ def run_policy_episode(
         env_seed=int(seed), dock=np.asarray(dock, dtype=np.float64), env=env, objects=objects, **ctx_base
     )
     policy = policy_factory(ctx)
+    history = observation_history(policy)
+    every = record or capture == CAPTURE_EVERY
     attrs, last = ctx.attrs, OPEN
     pending: list[np.ndarray] = []
     rows: dict[str, list] = {k: [] for k in (*ROLLOUT_KEYS, "action")}
     succeeded, steps = False, max_steps
     for t in range(max_steps):
-        fr = observer.frame(obs, last) if record or not pending else None
+        seen = obs is not None and (record or not pending or history is not None)
+        fr = observer.frame(obs, last) if seen else None
         if not pending:
-            assert fr is not None  # observed whenever the policy is asked
-            out = np.asarray(
-                policy.act(
-                    {
-                        "point_cloud": fr["point_cloud"],
-                        "agent_pos": fr["state"],
-                        "point_label": fr["point_label"],
-                        "joint_pos": fr["joint_pos"],
-                    }
-                )
-            )
-            pending = list(out.reshape(-1, attrs.action.width))
+            assert fr is not None  # the step before rendered: the policy is asked now
+            pending = list(np.asarray(policy.act(policy_obs(fr))).reshape(-1, attrs.action.width))
+        elif fr is not None and history is not None:
+            policy.observe(policy_obs(fr))
         row = pending.pop(0)
         if record:
             assert fr is not None  # observed at every step when recording
             for k in ROLLOUT_KEYS:
                 rows[k].append(fr[k])
             rows["action"].append(np.asarray(row, dtype=np.float32))
-        obs, _, _, _, info = env.step(sim_action(row, attrs, base_pose(env)))
+        read = every or (t + 1 < max_steps and (history is None or len(pending) < history))
+        obs, info = step_env(env, sim_action(row, attrs, base_pose(env)), render=read)
         last = float(row[attrs.action.gripper[0]])
         if check(info):
             succeeded, steps = True, t + 1
@@ -205,6 +236,52 @@ def run_policy_episode(
     if record:
         result["frames"] = {k: np.stack(v) for k, v in rows.items()}
     return result
+
+
+def observation_history(policy) -> int | None:
+    """A :class:`ChunkPolicy`'s ``n_obs_steps`` (>= 1), or None for a policy that reads every step."""
+    if not isinstance(policy, ChunkPolicy):
+        return None
+    n = int(policy.n_obs_steps)
+    if n < 1:
+        raise ValueError(f"policy: n_obs_steps must be >= 1, got {n}")
+    return n
+
+
+def policy_obs(frame: dict) -> dict[str, np.ndarray]:
+    """An :meth:`.observe.Observer.frame` as the observation a policy gets (module doc)."""
+    return {
+        "point_cloud": frame["point_cloud"],
+        "agent_pos": frame["state"],
+        "point_label": frame["point_label"],
+        "joint_pos": frame["joint_pos"],
+    }
+
+
+#: the ManiSkill obs mode of a step whose observation nobody reads: proprioception and task extras
+#: only, no sensor capture and no render
+_UNREAD_OBS_MODE = "state_dict"
+
+
+def step_env(env, action: np.ndarray, render: bool = True) -> tuple[dict | None, dict]:
+    """``env.step(action)`` -> ``(obs, info)``; with ``render=False`` obs is None and the step
+    captures no sensor.
+
+    The env's obs mode is ``state_dict`` for that one step (ManiSkill 3 has no public setter;
+    ``BaseEnv.get_obs`` chooses what to build from ``_obs_mode`` alone, and physics, ``info``
+    and rewards do not depend on it). The next rendered step updates the whole scene's render
+    state and captures afresh, so its observation is the one an every-step loop gets.
+    """
+    if render:
+        obs, _, _, _, info = env.step(action)
+        return obs, info
+    u = env.unwrapped
+    mode, u._obs_mode = u._obs_mode, _UNREAD_OBS_MODE
+    try:
+        _, _, _, _, info = env.step(action)
+    finally:
+        u._obs_mode = mode
+    return None, info
 
 
 def write_rollout(path: str | Path, attrs: DatasetAttrs, episode: dict, dock, seed: int) -> Path:
@@ -223,6 +300,34 @@ def write_rollout(path: str | Path, attrs: DatasetAttrs, episode: dict, dock, se
             env_seed=int(seed),
         )
     return Path(path)
+
+
+def _policy_attrs(spec, env, attrs: DatasetAttrs | None) -> DatasetAttrs:
+    """The contract the policy speaks: ``attrs``, checked against the env's own columns, or those."""
+    native = contract_attrs(spec, camera_params(env), attrs.rotation if attrs else "rot6d")
+    if attrs is not None and (attrs.state.to_dict(), attrs.action.to_dict()) != (
+        native.state.to_dict(),
+        native.action.to_dict(),
+    ):
+        raise ValueError(
+            f"the policy's state/action columns ({attrs.state.to_dict()} / {attrs.action.to_dict()}) "
+            f"are not ManiSkill's ({native.state.to_dict()} / {native.action.to_dict()}): train "
+            "it on data recorded with `dockanywhere sim record`"
+        )
+    return attrs or native
+
+
+def _dock_row(dock: DockKey, res: list[dict]) -> dict[str, Any]:
+    """One dock's line of the success table from its episodes' ``run_policy_episode`` results."""
+    ok = [r["success"] for r in res]
+    return {
+        "dock": list(dock),
+        "success": int(sum(ok)),
+        "episodes": len(ok),
+        "rate": sum(ok) / len(ok),
+        "per_episode": ok,
+        "steps": [r["steps"] for r in res],
+    }
 
 
 def evaluate(
@@ -246,6 +351,7 @@ def evaluate(
     on_episode: Callable[[int, int], None] | None = None,
     record_rollout: str | Path | None = None,
     case_objects: dict[DockKey, list] | None = None,
+    capture: str = CAPTURE_READ,
 ) -> dict:
     """Success table of ``policy_factory`` on ``task`` at each dock.
 
@@ -257,12 +363,16 @@ def evaluate(
     on_episode(done, total): called after each episode (progress; an exception it raises stops).
     case_objects: per dock, the objects to move after each of its seeds' reset (parallel to ``cases``,
     :func:`dataset_case_objects`). record_rollout: write the first episode's frames there as a
-    one-episode contract dataset (what the policy saw and did, for the episode viewer). Returns
+    one-episode contract dataset (what the policy saw and did, for the episode viewer). capture:
+    :data:`CAPTURE_READ` renders only the observations the policy reads (a :class:`ChunkPolicy`'s
+    history), with the same actions and success table as :data:`CAPTURE_EVERY`, every step. Returns
     ``{task, success_mode, seeds, docks: [{dock, success, episodes, rate, per_episode, steps}],
     overall: {success, episodes, rate}, seconds}``, plus ``rollout: {dock, seed, success, steps,
     path}`` when one was recorded.
     """
     spec = task_spec(task)
+    if capture not in CAPTURE_MODES:
+        raise ValueError(f"capture: one of {', '.join(CAPTURE_MODES)}, got {capture!r}")
     seeds = [int(s) for s in (env_seeds if env_seeds is not None else range(seed, seed + episodes))]
     plan = cases if cases is not None else {dock_key(d): seeds for d in docks}
     if not plan or not all(plan.values()):
@@ -274,17 +384,7 @@ def evaluate(
     if own:
         env = make_env(task, camera=camera, obs_mode=OBS_RGB if rgb else OBS_XYZ)
     try:
-        native = contract_attrs(spec, camera_params(env), attrs.rotation if attrs else "rot6d")
-        if attrs is not None and (attrs.state.to_dict(), attrs.action.to_dict()) != (
-            native.state.to_dict(),
-            native.action.to_dict(),
-        ):
-            raise ValueError(
-                f"the policy's state/action columns ({attrs.state.to_dict()} / {attrs.action.to_dict()}) "
-                f"are not ManiSkill's ({native.state.to_dict()} / {native.action.to_dict()}): train "
-                "it on data recorded with `dockanywhere sim record`"
-            )
-        attrs = attrs or native
+        attrs = _policy_attrs(spec, env, attrs)
         observer = Observer(env, attrs, num_points, workspace or Workspace(), rgb)
         rows: list[dict[str, Any]] = []
         rollout, done, total = None, 0, sum(len(v) for v in plan.values())
@@ -304,6 +404,7 @@ def evaluate(
                     success,
                     record=rec,
                     objects=objects,
+                    capture=capture,
                 )
                 if rec and record_rollout is not None:
                     write_rollout(record_rollout, attrs, r, dock, s)
@@ -318,17 +419,7 @@ def evaluate(
                 done += 1
                 if on_episode is not None:
                     on_episode(done, total)
-            ok = [r["success"] for r in res]
-            rows.append(
-                {
-                    "dock": list(dock),
-                    "success": int(sum(ok)),
-                    "episodes": len(ok),
-                    "rate": sum(ok) / len(ok),
-                    "per_episode": ok,
-                    "steps": [r["steps"] for r in res],
-                }
-            )
+            rows.append(_dock_row(dock, res))
     finally:
         if own:
             env.close()
