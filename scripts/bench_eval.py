@@ -17,35 +17,19 @@ import argparse
 import statistics
 import time
 
-import numpy as np
 import torch
-from dockanywhere.core.policies.dp3 import DP3Policy, MinMaxNormalizer, make_config
 from dockanywhere.core.policies.dp3.configuration import CPU_OVERRIDES
-from dockanywhere.core.sim.dp3_policy import DP3SimPolicy, dp3_factory
+from dockanywhere.core.sim.dp3_policy import DP3SimPolicy, dp3_factory, untrained_dp3
 from dockanywhere.core.sim.envs import NOMINAL_DOCK, camera_params, make_env, task_spec
 from dockanywhere.core.sim.evaluate import CAPTURE_EVERY, CAPTURE_READ, evaluate
-from dockanywhere.core.sim.observe import Workspace, contract_attrs
+from dockanywhere.core.sim.observe import contract_attrs
 
 MODES = (CAPTURE_EVERY, CAPTURE_READ)
 
 
 def untrained_factory(attrs, preset: str, model_points: int, overrides: dict):
-    """A fixed-weight DP3 whose normaliser spans the workspace and poses near the table."""
-    torch.manual_seed(0)
-    Ds, Da = attrs.state.width, attrs.action.width
-    ws = Workspace()
-    pose = np.zeros(Da)
-    pose[:3], pose[3:9] = (0.0, 0.0, 0.15), (1.0, 0.0, 0.0, 0.0, -1.0, 0.0)
-    lo, hi = pose - 0.1, pose + 0.1
-    lo[-1], hi[-1] = -1.0, 1.0
-    norm = MinMaxNormalizer.for_dims(Ds, Da).fit(
-        {
-            "point_cloud": np.array([ws.low, ws.high]),
-            "agent_pos": np.stack([np.r_[lo, 0.0], np.r_[hi, 0.08]]),
-            "action": np.stack([lo, hi]),
-        }
-    )
-    model = DP3Policy(make_config(preset, Ds, Da, **overrides), norm).eval()
+    """A fixed-weight DP3 of the given size (what a trained one costs)."""
+    model = untrained_dp3(attrs, preset, **overrides)
     return lambda ctx: DP3SimPolicy(model, model_points, seed=ctx.env_seed)
 
 

@@ -15,6 +15,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from dockanywhere.core.dataset import DatasetAttrs
@@ -112,3 +113,30 @@ def dp3_factory(run: str | Path, device: str = "cpu") -> tuple[Callable, Dataset
         return DP3SimPolicy(policy, num_points, seed=int(context.env_seed))
 
     return factory, attrs, observe
+
+
+def untrained_dp3(attrs: DatasetAttrs, preset: str = "simple_dp3", seed: int = 0, **overrides: Any):
+    """A DP3 with fixed random weights that costs what a trained one of the same size costs, for timing
+    the closed loop and for tests of it: its normaliser spans the simulator's workspace (clouds) and TCP
+    poses 0.1 m around a point 15 cm above the table, pointing down (states and actions). ``attrs``: the
+    contract layout its states and actions follow (rot6d rotation columns)."""
+    import torch
+    from dockanywhere.core.policies.dp3 import DP3Policy, MinMaxNormalizer, make_config
+
+    from .observe import Workspace
+
+    torch.manual_seed(seed)
+    Ds, Da = attrs.state.width, attrs.action.width
+    ws = Workspace()
+    pose = np.zeros(Da)
+    pose[:3], pose[3:9] = (0.0, 0.0, 0.15), (1.0, 0.0, 0.0, 0.0, -1.0, 0.0)
+    lo, hi = pose - 0.1, pose + 0.1
+    lo[-1], hi[-1] = -1.0, 1.0
+    norm = MinMaxNormalizer.for_dims(Ds, Da).fit(
+        {
+            OBS_POINT_CLOUD: np.array([ws.low, ws.high]),
+            OBS_STATE: np.stack([np.r_[lo, 0.0], np.r_[hi, 0.08]]),
+            ACTION: np.stack([lo, hi]),
+        }
+    )
+    return DP3Policy(make_config(preset, Ds, Da, **overrides), norm).eval()

@@ -17,7 +17,7 @@ pytest.importorskip("mani_skill")
 
 import torch  # noqa: E402
 from dockanywhere.core.policies.dp3 import DP3Policy, MinMaxNormalizer, make_config  # noqa: E402
-from dockanywhere.core.sim.dp3_policy import DP3SimPolicy  # noqa: E402
+from dockanywhere.core.sim.dp3_policy import DP3SimPolicy, untrained_dp3  # noqa: E402
 from dockanywhere.core.sim.envs import NOMINAL_DOCK, camera_params, make_env  # noqa: E402
 from dockanywhere.core.sim.evaluate import (  # noqa: E402
     CAPTURE_EVERY,
@@ -27,7 +27,7 @@ from dockanywhere.core.sim.evaluate import (  # noqa: E402
     evaluate,
 )
 from dockanywhere.core.sim.expert import OPEN  # noqa: E402
-from dockanywhere.core.sim.observe import Workspace, contract_attrs  # noqa: E402
+from dockanywhere.core.sim.observe import contract_attrs  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 TASK = "PickCube-v1"
@@ -73,24 +73,10 @@ class CubeChaser:
 
 
 def tiny_dp3(attrs) -> DP3Policy:
-    """An untrained DP3 (fixed weights) whose normaliser spans the workspace and plausible poses."""
-    torch.manual_seed(0)
-    Ds, Da = attrs.state.width, attrs.action.width
-    ws = Workspace()
-    config = make_config("simple_dp3", Ds, Da, **TINY)
-    pose = np.zeros(Da)
-    pose[:3], pose[3:9] = (0.0, 0.0, 0.15), (1.0, 0.0, 0.0, 0.0, -1.0, 0.0)  # TCP pointing down
-    lo, hi = pose - 0.1, pose + 0.1
-    lo[-1], hi[-1] = -1.0, 1.0
-    norm = MinMaxNormalizer.for_dims(Ds, Da).fit(
-        {
-            "point_cloud": np.array([ws.low, ws.high]),
-            "agent_pos": np.stack([np.r_[lo, 0.0], np.r_[hi, 0.08]]),
-            "action": np.stack([lo, hi]),
-        }
-    )
-    assert config.n_obs_steps == HISTORY and config.n_action_steps == CHUNK
-    return DP3Policy(config, norm).eval()
+    """An untrained DP3 (fixed weights) of the smallest size, with DP3's history and chunk."""
+    model = untrained_dp3(attrs, **TINY)
+    assert model.config.n_obs_steps == HISTORY and model.config.n_action_steps == CHUNK
+    return model
 
 
 class Spy:
