@@ -1,44 +1,63 @@
-"""``dockanywhere experiment docking``: the paper's comparison, end to end."""
+"""``dockanywhere experiment docking`` (the paper's comparison, end to end) and ``experiment merge``."""
 
 from __future__ import annotations
+
+_COUNTS = (
+    "--source-episodes",
+    "--train-docks",
+    "--near-docks",
+    "--far-docks",
+    "--placements",
+    "--demo-scenes",
+    "--new-scenes",
+    "--optimizer-steps",
+    "--eval-max-steps",
+)
 
 
 def register(subparsers) -> dict:
     p = subparsers.add_parser("experiment", help="run the paper's docking experiment (record, augment, train, eval)")
     sub = p.add_subparsers(dest="experiment", required=True)
-    d = sub.add_parser("docking", help="DP3 on source demos vs DockAnywhere-augmented data, at seen and unseen docks")
+    d = sub.add_parser(
+        "docking", help="DP3 with and without DockAnywhere data, at unseen docks, on demo and new scenes"
+    )
     d.add_argument("--task", default="PickCube-v1", help="PickCube-v1, StackCube-v1 or LiftPegUpright-v1")
     d.add_argument(
         "--scale",
         choices=["smoke", "cpu", "paper"],
         default="smoke",
-        help="smoke: minutes on 2 CPU cores; cpu: one to two hours per task here; paper: the paper's settings (GPU)",
+        help="smoke: the whole protocol in minutes, 1 episode per cell; cpu: 50 episodes per unseen-dock cell, "
+        "a narrowed DP3; paper: the paper's DP3 and budget (GPU)",
     )
     d.add_argument(
         "--arms",
-        help="comma-separated subset of dp3, dp3+translation, dp3+dockanywhere, "
+        help="comma-separated subset of dp3, dp3+translation, dp3+dockanywhere, dp3+placements, "
         "dp3+dockanywhere+placements (default: all)",
     )
-    for flag in (
-        "--source-episodes",
-        "--train-docks",
-        "--unseen-docks",
-        "--placements",
-        "--eval-episodes",
-        "--optimizer-steps",
-        "--eval-max-steps",
-    ):
+    d.add_argument("--train-seeds", help="comma-separated train seeds (default: the scale's)")
+    d.add_argument("--scenes", help="comma-separated: demo,new and optionally near (default: the scale's)")
+    d.add_argument(
+        "--seed-range",
+        choices=["dev", "final"],
+        default="dev",
+        help="which held-out range of new-scene seeds and unseen docks to evaluate on (default dev)",
+    )
+    for flag in _COUNTS:
         d.add_argument(flag, type=int)
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0, help="recording, dock and placement seed")
     d.add_argument("--device", default="auto")
-    d.add_argument("--out", required=True, help="output folder (datasets, runs, results.md/json, plot)")
+    d.add_argument("--out", required=True, help="output folder (datasets, runs, evaluations, results)")
     d.add_argument("--no-progress", action="store_true")
     m = sub.add_parser(
-        "merge", help="one table from docking runs that split the arms between them (same task, docks, seeds)"
+        "merge", help="one table from docking runs that split the arms or train seeds between them (same protocol)"
     )
     m.add_argument("results", nargs="+", help="results.json of each run")
     m.add_argument("--out", required=True, help="folder for the merged results.json, results.md and plot")
     return {"experiment": run}
+
+
+def _split(text: str | None) -> list[str] | None:
+    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
 
 
 def run(args) -> int:
@@ -46,21 +65,28 @@ def run(args) -> int:
 
     if args.experiment == "merge":
         return _merge(args)
-    from .docking import DockingExperiment, run_experiment
+    from .docking import run_experiment
+    from .protocol import DockingExperiment
 
+    seeds = _split(args.train_seeds)
+    try:
+        train_seeds = None if seeds is None else tuple(int(s) for s in seeds)
+    except ValueError:
+        raise ValueError(f"--train-seeds: comma-separated integers, got {args.train_seeds!r}") from None
+    arms, scenes = _split(args.arms), _split(args.scenes)
     exp = DockingExperiment.at_scale(
         args.scale,
         task=args.task,
-        source_episodes=args.source_episodes,
-        train_docks=args.train_docks,
-        unseen_docks=args.unseen_docks,
-        placements=args.placements,
-        eval_episodes=args.eval_episodes,
-        optimizer_steps=args.optimizer_steps,
-        eval_max_steps=args.eval_max_steps,
+        **{
+            f.removeprefix("--").replace("-", "_"): getattr(args, f.removeprefix("--").replace("-", "_"))
+            for f in _COUNTS
+        },
+        seed_range=args.seed_range,
         seed=args.seed,
         device=args.device,
-        arms=tuple(a.strip() for a in args.arms.split(",")) if args.arms else None,
+        arms=None if arms is None else tuple(arms),
+        scenes=None if scenes is None else tuple(scenes),
+        train_seeds=train_seeds,
     )
     run_experiment(exp, args.out, progress=not args.no_progress)
     print(Path(args.out, "results.md").read_text())
@@ -71,7 +97,6 @@ def _merge(args) -> int:
     import json
     from pathlib import Path
 
-    from .docking import ARMS
     from .report import merge_results, write_results
 
     parts = []
@@ -80,7 +105,9 @@ def _merge(args) -> int:
             parts.append(json.loads(Path(f).read_text()))
         except (OSError, ValueError) as e:
             raise ValueError(f"{f}: not a readable results.json ({e})") from None
-    merged = merge_results(parts, ARMS)
+        if not isinstance(parts[-1], dict) or "episodes" not in parts[-1] or "protocol" not in parts[-1]:
+            raise ValueError(f"{f}: not a docking experiment's results.json (no protocol and episodes)")
+    merged = merge_results(parts)
     write_results(merged, args.out)
     print(Path(args.out, "results.md").read_text())
     return 0
