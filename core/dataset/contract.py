@@ -24,7 +24,8 @@ key                        dtype    shape             meaning
 The root attribute ``dockanywhere`` (JSON) is the :class:`DatasetAttrs` below; its
 ``to_dict`` gives its exact JSON layout. Besides the validated keys it lists ``task``
 (optional, a string: what the episodes do, e.g. ManiSkill's ``PickCube-v1`` or robomimic's
-``Lift``), which importers and ``sim record`` write and outputs carry unchanged. Rotation codes and all frame
+``Lift``) and ``workspace_box`` (optional, ``{low, high}`` world m: the box the clouds were cropped
+to), which importers and ``sim record`` write and outputs carry unchanged. Rotation codes and all frame
 conventions are those of :mod:`dockanywhere.core.frames`.
 
 Every error a user can cause is a :class:`DatasetError` with a one-line message
@@ -222,7 +223,7 @@ class DatasetAttrs:
     state, action: column layouts; gripper_open / gripper_closed: gripper column values.
     objects: task objects; camera: optional calibrated camera.
     extensions: the attribute's keys the contract does not validate (``core.dataset.extensions``): the
-    listed :attr:`CARRIED_KEYS` (``task``) and any it does not list, carried to :meth:`to_dict`
+    listed :attr:`CARRIED_KEYS` (``task``, ``workspace_box``) and any it does not list, carried to :meth:`to_dict`
     unchanged; not part of equality. Only the unlisted ones are named in :meth:`extension_warning`.
     state_key: where the state rows are stored, ``data/state`` or DP3's ``data/agent_pos`` (the
     reader sets the source's; writers store them there); not in the JSON attribute, not part of equality.
@@ -238,8 +239,9 @@ class DatasetAttrs:
         "objects",
         "camera",
     )
-    #: listed keys kept as they are, in ``extensions``: ``task`` (a string, what the episodes do)
-    CARRIED_KEYS: ClassVar[tuple[str, ...]] = ("task",)
+    #: listed keys kept as they are, in ``extensions``: ``task`` (a string, what the episodes do) and
+    #: ``workspace_box`` (``{low: [x, y, z], high: [x, y, z]}`` world m, the crop the clouds were made with)
+    CARRIED_KEYS: ClassVar[tuple[str, ...]] = ("task", "workspace_box")
 
     version: int = CONTRACT_VERSION
     rotation: str

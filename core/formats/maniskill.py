@@ -235,7 +235,7 @@ def import_maniskill(
             robot=RobotSpec(),
             objects=scene.objects,
             camera=_camera(f, first, scene),
-            extensions={"task": task},
+            extensions={"task": task, "workspace_box": cfg.workspace.to_dict()},
         )
         with DatasetWriter(out, attrs, overwrite=overwrite) as writer:
             for ep, seed in tqdm(

@@ -62,6 +62,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="measure accuracy against the camera rendered with K x K times its pixels (0: the "
         "dataset camera itself, whose pixels lie ~1 cm apart at 128 px)",
     )
+    r.add_argument("--no-progress", action="store_true", help="no per-episode progress on stderr")
     r = sub.add_parser("eval", help="success table of a policy at docking points")
     r.add_argument("--task", required=True)
     r.add_argument("checkpoint", nargs="?", help="a DP3 run directory (or unpacked checkpoint.zip): --policy dp3")
@@ -118,8 +119,16 @@ def _replay(args) -> dict:
 
     if args.reference_scale < 0:
         raise ValueError(f"--reference-scale must be 0 or more, got {args.reference_scale}")
-    rep = replay(args.dataset, args.task, args.report, episodes=args.episodes, reference=args.reference_scale or None)
-    return {"overall": rep["overall"], "per_episode_success": [e["success"] for e in rep["episodes"]]}
+    rep = replay(
+        args.dataset,
+        args.task,
+        args.report,
+        episodes=args.episodes,
+        reference=args.reference_scale or None,
+        progress=not args.no_progress,
+    )
+    keys = ("camera", "workspace", "workspace_from", "overall")
+    return {k: rep[k] for k in keys} | {"per_episode_success": [e["success"] for e in rep["episodes"]]}
 
 
 def _eval(args) -> dict:

@@ -54,13 +54,16 @@ class Workspace:
         return {"low": list(self.low), "high": list(self.high)}
 
 
-def contract_attrs(spec: TaskSpec, camera: dict, rotation: str = "rot6d") -> DatasetAttrs:
+def contract_attrs(
+    spec: TaskSpec, camera: dict, rotation: str = "rot6d", workspace: Workspace | None = None
+) -> DatasetAttrs:
     """The ``dockanywhere`` attribute of a recorded dataset.
 
     State ``(3 + k + 2)``: TCP xyz, rotation (``k`` columns of ``rotation``), gripper command,
     finger opening. Action ``(3 + k + 1)``: absolute world TCP target, gripper command.
     Robot: the built-in Panda with a zero mount (the dock is the ``panda_link0`` pose).
-    The attribute's ``task`` is the task's env id.
+    The attribute's ``task`` is the task's env id; ``workspace_box`` the crop box the clouds were made
+    with (given ``workspace``), which outputs carry, so a replay crops its reference render the same way.
     """
     k = ROTATION_DIMS[rotation]
     return DatasetAttrs(
@@ -70,7 +73,7 @@ def contract_attrs(spec: TaskSpec, camera: dict, rotation: str = "rot6d") -> Dat
         robot=RobotSpec(),
         objects=tuple(ObjectSpec(name=n, label=lab) for n, lab in spec.object_labels().items()),
         camera=_camera_spec(camera),
-        extensions={"task": spec.name},
+        extensions={"task": spec.name} | ({"workspace_box": workspace.to_dict()} if workspace else {}),
     )
 
 

@@ -106,7 +106,7 @@ def record(
     if own:
         env = make_env(task, dock=dock, camera=camera, obs_mode=OBS_RGB if rgb else OBS_XYZ)
     try:
-        attrs = contract_attrs(spec, camera_params(env), rotation)
+        attrs = contract_attrs(spec, camera_params(env), rotation, workspace)
         observer = Observer(env, attrs, num_points, workspace, rgb)
         kept, failed, solved, lengths = [], [], [], []
         limit = max_attempts if max_attempts is not None else 2 * episodes + 4

@@ -2,7 +2,9 @@
 
 For every episode: rebuild the scene from ``meta/env_seed``, put the base at
 ``meta/base_pose``, then for each frame render the fixed camera (the dataset's ``camera``
-attribute), compare the dataset's cloud with the rendered one (:mod:`.metrics`), compare the
+attribute), crop it with the dataset's own crop box (:func:`source_crop`) and sample it to the
+dataset's N with the recorder's FPS, so that the unmodified source reads a Chamfer of ~0,
+compare the dataset's cloud with the rendered one (:mod:`.metrics`), compare the
 dataset's EE state with the simulated TCP, and execute the frame's action (world target ->
 base frame, :func:`.control.sim_action`). Success is the task's own ``success`` at any step
 (``success``) and at the last step (``success_at_end``).
@@ -10,6 +12,7 @@ base frame, :func:`.control.sim_action`). Success is the task's own ``success`` 
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -35,13 +38,58 @@ from .metrics import FidelityAccumulator, Rendered, error_stats_deg, error_stats
 from .observe import Observer, Workspace, joint_positions, sample_cloud
 from .record import _success, sim_attrs
 
+#: the margin (m) around the dataset's own points when they are the only bound of its crop: wide
+#: enough for depth quantisation (~1 mm), narrow enough to leave out the table top below the
+#: recorder's 5 mm floor
+BOUNDS_MARGIN_M = 0.002
 
-def _workspace(src: SourceDataset, workspace: Workspace | None) -> Workspace:
+
+def _box(value) -> Workspace | None:
+    """A crop box from ``{low, high}`` or ``[low, high]`` (each 3 values, m), else None."""
+    if isinstance(value, dict) and {"low", "high"} <= set(value):
+        low, high = value["low"], value["high"]
+    elif isinstance(value, list | tuple) and len(value) == 2:
+        low, high = value
+    else:
+        return None
+    try:
+        return Workspace(_xyz(low), _xyz(high))
+    except (TypeError, ValueError):
+        return None
+
+
+def _xyz(values) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
+def points_bounds(src: SourceDataset, margin: float = BOUNDS_MARGIN_M) -> Workspace:
+    """The axis-aligned box of every episode's points (world m), grown by ``margin`` on each side;
+    read one episode at a time."""
+    low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    for i in range(src.num_episodes):
+        xyz = src.episode(i).point_cloud[..., :3].reshape(-1, 3)
+        low, high = np.minimum(low, xyz.min(0)), np.maximum(high, xyz.max(0))
+    return Workspace(tuple(low - margin), tuple(high + margin))
+
+
+def source_crop(src: SourceDataset, workspace: Workspace | None = None) -> tuple[Workspace, str]:
+    """The crop box the dataset's clouds were made with, and where it comes from.
+
+    In order: ``workspace`` (``"argument"``); the ``dockanywhere_sim`` attribute's box, written by
+    the recorder and the importers (``"dockanywhere_sim"``); the ``dockanywhere`` attribute's
+    extension ``workspace_box`` (``"workspace_box"``); else the box of the dataset's own points
+    with :data:`BOUNDS_MARGIN_M` (``"points"``).
+    """
     if workspace is not None:
-        return workspace
-    sim = sim_attrs(src.path) or {}
-    ws = sim.get("workspace")
-    return Workspace(tuple(ws["low"]), tuple(ws["high"])) if ws else Workspace()
+        return workspace, "argument"
+    box = _box((sim_attrs(src.path) or {}).get("workspace"))
+    if box is not None:
+        return box, "dockanywhere_sim"
+    box = _box((src.attrs.extensions or {}).get("workspace_box"))
+    if box is not None:
+        return box, "workspace_box"
+    return points_bounds(src), "points"
 
 
 def _same_camera(env, camera: CameraSetup) -> bool:
@@ -101,6 +149,38 @@ def replay_episode(env, src: SourceDataset, index: int, observer: Observer) -> t
 REFERENCE_SCALE = 4
 
 
+class _Progress:
+    """One update per replayed episode on stderr: a tqdm bar on a terminal, else a plain line."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.enabled, self.done = total, enabled, 0
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="ep", desc="replay", file=sys.stderr, disable=False)
+
+    def episode(self, rep: dict, seconds: float) -> None:
+        self.done += 1
+        if not self.enabled:
+            return
+        chamfer = rep.get("chamfer_mm", {}).get("all", {}).get("median")
+        if self.bar is not None:
+            self.bar.set_postfix(success=rep["success"], chamfer_mm=chamfer, refresh=False)
+            self.bar.update(1)
+            return
+        print(
+            f"replay: episode {rep['episode']} ({self.done}/{self.total}): success {rep['success']}, "
+            f"{rep['frames']} frames, Chamfer median {chamfer} mm, {seconds:.1f} s",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def replay(
     dataset: str | Path | SourceDataset,
     task: str,
@@ -110,44 +190,58 @@ def replay(
     episodes: list[int] | None = None,
     env=None,
     reference: int | None = REFERENCE_SCALE,
+    progress: bool = True,
 ) -> dict:
     """Replay ``dataset`` (a path or an opened SourceDataset) in ``task`` open loop.
 
-    workspace: the crop box the dataset was made with (default: the dataset's
-    ``dockanywhere_sim`` attribute, else :class:`Workspace`'s default; augmented outputs do
-    not carry that attribute). episodes: indices (default all). env: reuse a dock env of
-    ``task`` built with the same camera (saves ~10 s of start-up; its own reference camera, if
-    any, is used). reference: the reference camera's scale for accuracy (None: accuracy against
-    the dataset camera's render). Returns the report dict
-    (``episodes``: per-episode success, Chamfer, accuracy, EE error; ``overall``) and writes
-    it as JSON to ``report`` when given.
+    The reference render is the dataset's own: its ``camera`` attribute (without one, the default
+    :class:`CameraSetup`, and the report's ``camera`` says ``default``), cropped with
+    :func:`source_crop` and sampled to the dataset's N with the recorder's FPS. workspace: overrides
+    the crop. episodes: indices (default all). env: reuse a dock env of ``task`` built with the
+    same camera (saves ~10 s of start-up; its own reference camera, if any, is used). reference:
+    the reference camera's scale for accuracy (None: accuracy against the dataset camera's render).
+    progress: one update per episode on stderr. Memory does not grow with episodes: each keeps
+    its summary only. Returns the report dict (``episodes``: per-episode success, Chamfer, accuracy,
+    EE error; ``overall``) and writes it as JSON to ``report`` when given.
     """
     t0 = time.perf_counter()
     src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
     task_spec(task)
-    camera = CameraSetup.from_spec(src.attrs.camera) if src.attrs.camera is not None else CameraSetup()
+    spec = src.attrs.camera
+    has_camera = spec is not None
+    camera = CameraSetup.from_spec(spec) if spec is not None else CameraSetup()
+    crop, crop_from = source_crop(src, workspace)
     own = env is None
     if own:
         # xyz only: the metrics need no colour, and pointcloud mode would merge the reference camera
         env = make_env(task, camera=camera, obs_mode=OBS_XYZ, reference_scale=reference)
     elif not _same_camera(env, camera):
         raise ValueError("replay: the env's camera differs from the dataset's camera attribute")
+    indices = [int(i) for i in (episodes if episodes is not None else range(src.num_episodes))]
+    bar = _Progress(len(indices), progress)
     try:
-        observer = Observer(env, src.attrs, src.num_points, _workspace(src, workspace), src.channels == 6)
+        observer = Observer(env, src.attrs, src.num_points, crop, src.channels == 6)
         scale = reference_scale(env)
         total, reps = FidelityAccumulator(), []
-        for i in episodes if episodes is not None else range(src.num_episodes):
-            rep, acc = replay_episode(env, src, int(i), observer)
+        for i in indices:
+            t_ep = time.perf_counter()
+            rep, acc = replay_episode(env, src, i, observer)
             reps.append(rep)
             total.merge(acc)
+            bar.episode(rep, time.perf_counter() - t_ep)
     finally:
+        bar.close()
         if own:
             env.close()
     n_ok = sum(r["success"] for r in reps)
     out = {
         "dataset": str(src.path),
         "task": task,
-        "workspace": observer.workspace.to_dict(),
+        "camera": "dataset" if has_camera else "default (the dataset has no camera attribute)",
+        "camera_size": [camera.width, camera.height],
+        "workspace": crop.to_dict(),
+        "workspace_from": crop_from,
+        "num_points": src.num_points,
         "reference_scale": scale,
         "episodes": reps,
         "overall": {"episodes": len(reps), "success": n_ok, "success_rate": n_ok / max(len(reps), 1)} | total.summary(),

@@ -13,9 +13,9 @@ from dataset_paths import source, spec
 from dockanywhere.core.dataset import ATTR_NAME, DatasetAttrs, DatasetError, copy_dataset, open_dataset
 
 # mug has no camera and no listed objects: those levels are covered on the attribute alone
-TOP = {"workspace_box": [[-0.2, -0.4, 0.08], [0.6, 0.4, 0.6]], "notes": {"operator": "kb", "session": 3}}
+TOP = {"crop_box": [[-0.2, -0.4, 0.08], [0.6, 0.4, 0.6]], "notes": {"operator": "kb", "session": 3}}
 NESTED = {"state": {"units": "m"}, "robot": {"serial": "PA-17"}, "gripper": {"kind": "parallel"}}
-PATHS = ["state.units", "gripper.kind", "robot.serial", "workspace_box", "notes"]
+PATHS = ["state.units", "gripper.kind", "robot.serial", "crop_box", "notes"]
 CAMERA = {
     "extrinsic": [[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 1.2], [0, 0, 0, 1]],
     "intrinsic": [[200.0, 0, 64], [0, 200.0, 64], [0, 0, 1]],
