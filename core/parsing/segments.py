@@ -266,8 +266,3 @@ def segments_from_boundaries(boundaries: list[int], num_frames: int) -> list[Seg
         kind = SegmentKind.MOTION if i % 2 == 0 else SegmentKind.SKILL
         out.append(Segment(kind, a, z, i // 2 if kind == SegmentKind.SKILL else None))
     return out
-
-
-def boundaries_of(segments: list[Segment]) -> list[int]:
-    """Start frames of the segments, DemoGen style (the inverse of ``segments_from_boundaries``)."""
-    return [s.start for s in segments]

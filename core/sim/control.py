@@ -113,12 +113,6 @@ def pose_rows(world_T_ee: np.ndarray, gripper: np.ndarray, layout, rotation: str
     return rows.astype(np.float32)
 
 
-def rows_to_targets(rows: np.ndarray, attrs) -> tuple[np.ndarray, np.ndarray]:
-    """Contract action rows ``(T, Da)`` -> world targets ``(T, 4, 4) float64`` and gripper ``(T,) float64``."""
-    r = np.asarray(rows, dtype=np.float64)
-    return attrs.action.poses(r, attrs.rotation), attrs.action.gripper_values(r)
-
-
 def sim_action(rows: np.ndarray, attrs, world_T_base: np.ndarray) -> np.ndarray:
     """Contract action rows ``(..., Da)`` (world) -> ``pd_ee_pose`` rows ``(..., 7) float32`` (base frame)."""
     r = np.asarray(rows, dtype=np.float64)

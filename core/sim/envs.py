@@ -111,13 +111,6 @@ def sapien_from_cv(world_T_cv: np.ndarray) -> np.ndarray:
     return T
 
 
-def cv_from_sapien(world_T_s: np.ndarray) -> np.ndarray:
-    """SAPIEN camera pose ``(4, 4)`` -> OpenCV camera pose ``(4, 4)`` (x right, y down, z fwd)."""
-    T = np.array(world_T_s, dtype=np.float64)
-    T[:3, :3] = T[:3, :3] @ _S_R_CV
-    return T
-
-
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """OpenCV ``world_T_cam`` ``(4, 4) float64`` of a camera at ``eye`` looking at ``target`` (world m)."""
     eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))

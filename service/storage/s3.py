@@ -336,17 +336,3 @@ class S3ObjectStore(ObjectStore):
                 self._ping_client.head_bucket(Bucket=self.bucket)
         except ObjectNotFound as exc:
             raise StorageError(f"S3 bucket {self.bucket!r} does not exist") from exc
-
-    def ensure_bucket(self) -> None:
-        """Create the bucket if it does not exist (development set-ups; production buckets pre-exist)."""
-        try:
-            with _s3_errors("ping", f"s3://{self.bucket}"):
-                self.client.head_bucket(Bucket=self.bucket)
-            return
-        except ObjectNotFound:
-            pass
-        kwargs: dict[str, Any] = {"Bucket": self.bucket}
-        if self._region != "us-east-1":
-            kwargs["CreateBucketConfiguration"] = {"LocationConstraint": self._region}
-        with _s3_errors("create bucket", f"s3://{self.bucket}"):
-            self.client.create_bucket(**kwargs)
