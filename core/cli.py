@@ -165,6 +165,12 @@ def build_parser(extensions=()) -> Parser:
     p = sub.add_parser("inspect", help="episodes, segments, objects and source docks of a dataset")
     _add_source_args(p)
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument(
+        "--no-calibrate",
+        dest="calibrate",
+        action="store_false",
+        help="skip replaying each episode at its own dock through every check (saves loading the robot model)",
+    )
     p = sub.add_parser("augment", help="augment a source dataset to new docking points")
     _add_source_args(p)
     _add_augment_args(p)
@@ -276,7 +282,7 @@ def augment_config(args):
 def cmd_inspect(args) -> int:
     from .inspect import format_inspection, inspect_dataset
 
-    info = inspect_dataset(load_source(args))
+    info = inspect_dataset(load_source(args), calibrate=args.calibrate)
     print(json.dumps(info, indent=1) if args.json else format_inspection(info))
     return 0
 

@@ -1,4 +1,5 @@
-"""What ``dockanywhere inspect`` shows: episodes, segments, objects, source docks."""
+"""What ``dockanywhere inspect`` shows: episodes, segments, objects, source docks and, when asked,
+each episode replayed at its own dock through every check (:mod:`.docks.calibration`)."""
 
 from __future__ import annotations
 
@@ -6,14 +7,36 @@ from .dataset import SourceDataset
 from .parsing.parse import ParseConfig, parse_episode
 
 
-def inspect_dataset(source: SourceDataset, cfg: ParseConfig | None = None) -> dict:
-    """Summarise a dataset and parse each episode (JSON-able dict)."""
+def _calibrated(source: SourceDataset, cfg: ParseConfig) -> list[dict]:
+    """Each episode's parse summary with its own dock's calibration (``report.SourceCalibration`` form)."""
+    from .pipeline import AugmentConfig, EpisodeAugmenter, robot_config_from_attrs
+    from .robot import RobotModel
+    from .timing import Timer
+
+    robot = RobotModel.from_config(robot_config_from_attrs(source.attrs))
+    # the augmenter of each episode replays it at its own dock; the dock listed here is not tried
+    x, y, yaw = (float(v) for v in source.base_poses[0])
+    aug_cfg = AugmentConfig(docks=((x, y, yaw),), parse=cfg)
+    out = []
+    for i in range(source.num_episodes):
+        aug = EpisodeAugmenter(source, i, aug_cfg, robot, Timer())
+        dock = [float(v) for v in aug.episode.base_pose]
+        out.append(aug.parsed.summary() | {"dock": dock, "calibration": aug.calibration.report()})
+    return out
+
+
+def inspect_dataset(source: SourceDataset, cfg: ParseConfig | None = None, calibrate: bool = False) -> dict:
+    """Summarise a dataset and parse each episode (JSON-able dict); ``calibrate``: also replay each
+    episode at its own dock through every check (loads the robot model, ~0.1 s an episode)."""
     cfg = cfg or ParseConfig()
     attrs = source.attrs
-    episodes = []
-    for i in range(source.num_episodes):
-        ep = source.episode(i)
-        episodes.append(parse_episode(ep, attrs, cfg).summary() | {"dock": [float(v) for v in ep.base_pose]})
+    if calibrate:
+        episodes = _calibrated(source, cfg)
+    else:
+        episodes = []
+        for i in range(source.num_episodes):
+            ep = source.episode(i)
+            episodes.append(parse_episode(ep, attrs, cfg).summary() | {"dock": [float(v) for v in ep.base_pose]})
     return {
         "path": str(source.path),
         "episodes": source.num_episodes,
@@ -25,6 +48,15 @@ def inspect_dataset(source: SourceDataset, cfg: ParseConfig | None = None) -> di
         "attrs": attrs.to_dict(),
         "parsed": episodes,
     }
+
+
+def _calibration_lines(cal: dict) -> list[str]:
+    """``own dock: ...`` and its warnings, for one episode's calibration."""
+    changed = [f"{k} {v}" for k, v in cal["checks"].items() if v not in ("passed", "skipped")]
+    lines = [f"    own dock: {'; '.join(changed) if changed else 'every check passed'}"]
+    if cal["allowed_pairs"]:
+        lines.append("    allowed self-collision pairs: " + ", ".join(f"{a} / {b}" for a, b in cal["allowed_pairs"]))
+    return lines + [f"    warning: {w}" for w in cal["warnings"]]
 
 
 def format_inspection(info: dict) -> str:
@@ -42,4 +74,6 @@ def format_inspection(info: dict) -> str:
         )
         lines.append(f"  episode {ep['episode']}: {ep['frames']} frames, dock {ep['dock']}, {segs}")
         lines.append(f"    objects ({ep['object_method']}): {objs}; stage targets: {ep['stage_targets']}")
+        if "calibration" in ep:
+            lines += _calibration_lines(ep["calibration"])
     return "\n".join(lines)

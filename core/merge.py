@@ -46,8 +46,11 @@ def merge_reports(reports: Sequence[ReportLike], output: str | None) -> dict[str
         merged.source_episodes += rep.source_episodes
         for k, v in rep.timing.items():
             merged.timing[k] = round(merged.timing.get(k, 0.0) + v, 4)
-    if first.warnings:  # about the source, the same in every part
-        merged.warnings = list(first.warnings)
+    # about the source (the same in every part) or one of its episodes (in that episode's part):
+    # in part order, each once, as one run over all episodes lists them
+    warnings = list(dict.fromkeys(w for rep in parts for w in rep.warnings or []))
+    if warnings:
+        merged.warnings = warnings
     sims = [rep.simulation for rep in parts if rep.simulation]
     if sims:  # each part validated its own episodes (core.sim.validate): the counts add up
         sim = SimulationCounts(

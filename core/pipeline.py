@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any
 
@@ -19,7 +18,8 @@ import numpy as np
 
 from . import frames
 from .dataset import BackgroundWriter, DatasetError, DatasetWriter, SourceDataset
-from .docks.feasibility import Infeasible, VisibilityConfig, check_visibility
+from .docks.calibration import Calibration, CalibrationConfig, calibrate
+from .docks.feasibility import Infeasible, VisibilityConfig
 from .docks.placements import (
     PlacementSpec,
     check_placement,
@@ -29,6 +29,7 @@ from .docks.placements import (
     placement_report,
 )
 from .docks.proposals import SampleSpec, sample_docks
+from .docks.visibility import episode_visibility
 from .parallel import OrderedPool, WorkerDied
 from .parsing.parse import ParseConfig, ParsedEpisode, parse_episode
 from .report import AugmentReport, EpisodeReport, Refusal, SourceEpisodeReport, nothing_accepted
@@ -36,13 +37,16 @@ from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
 from .robot.collision import points_in_spheres
 from .synthesis.actions import ActionConfig, GeneratedActions, check_steps, generate_actions
 from .synthesis.observations import ArmLinks, SyntheticEpisode, robot_points_mode, synthesize
-from .vocabulary import RefusalReason, RobotPoints, SegmentKind
+from .timing import Timer
+from .vocabulary import OwnDockCheck, RefusalReason, RobotPoints, SegmentKind
 
 #: the visibility check of a source without a camera attribute
 NO_CAMERA = "skipped: the source has no camera attribute"
+#: the visibility check of a source whose own dock it refused (its calibration relaxed it)
+RELAXED = "relaxed: the check refused the source at its own dock"
 # "write" runs on the writer thread, overlapping the next episode's work; the
 # main thread only waits ("write_wait") when the writer falls behind.
-STAGES = ("read", "parse", "replan", "synthesize", "visibility", "write_wait", "write")
+STAGES = ("read", "parse", "calibrate", "replan", "synthesize", "visibility", "write_wait", "write")
 
 
 class AugmentError(ValueError):
@@ -103,33 +107,6 @@ def robot_config_from_attrs(attrs) -> RobotConfig:
     return RobotConfig(**kw)
 
 
-class Timer:
-    """Accumulates seconds per stage; ``with timer("parse"): ...``."""
-
-    def __init__(self) -> None:
-        self.total: dict[str, float] = defaultdict(float)
-        self.laps: dict[str, float] = {}
-        self.last = 0.0
-        self._stage = ""
-
-    def __call__(self, stage: str) -> Timer:
-        self._stage = stage
-        return self
-
-    def __enter__(self) -> None:
-        self._t0 = time.perf_counter()
-
-    def __exit__(self, *exc) -> None:
-        self.last = time.perf_counter() - self._t0
-        self.total[self._stage] += self.last
-        self.laps[self._stage] = self.laps.get(self._stage, 0.0) + self.last
-
-    def lap(self) -> dict[str, float]:
-        """Seconds per stage since the previous ``lap()``."""
-        out, self.laps = self.laps, {}
-        return out
-
-
 @dataclass
 class Accepted:
     """One output episode before writing."""
@@ -166,7 +143,29 @@ class EpisodeAugmenter:
         self.target_xy = self.parsed.anchors[0, :2]
         self.source_state_pos = self.parsed.ee_poses[:, :3, 3]
         self.arm_links = ArmLinks(robot, self.episode, self.parsed, self.source_dock)
+        with timer("calibrate"):
+            self.calibration = self._calibrate()
         self.setup_s = timer.lap()
+
+    def _calibrate(self) -> Calibration:
+        """The source replayed at its own dock through every check, the model corrected where it
+        refuses the source (:mod:`.docks.calibration`), then that dock through ``try_dock``."""
+        cfg = CalibrationConfig(margin=self.cfg.collision_margin, voxel=self.cfg.scene_voxel)
+        xyz, labels, dock = self._scene_xyz, self._scene_labels, self.source_dock
+        self.calibration = calibrate(self.robot, self.parsed, self.episode.joint_pos, dock, xyz, labels, cfg)
+        keep = self.calibration.keep
+        if keep is not None:  # points the source's own arm or base stands in
+            self._scene_xyz, self._scene_labels = xyz[keep], labels[keep]
+            self.scene = SceneObstacles.from_points(xyz[keep], voxel=self.cfg.scene_voxel, labels=labels[keep])
+        refusal, main = None, self.timer
+        self.timer = Timer()  # the own dock's stages are the calibration's
+        try:
+            self.try_dock(dock, render=False)
+        except Infeasible as e:
+            refusal = e
+        finally:
+            self.timer = main
+        return self.calibration.at_own_dock(refusal, self.attrs.camera is not None)
 
     def _scene_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Obstacle points ``(P, 3)`` world m and their labels ``(P,)``: frame-0 points without the
@@ -234,9 +233,10 @@ class EpisodeAugmenter:
         q, ok = self.robot.ik_trajectory(self.parsed.action_poses[take], self.source_dock, self.robot.neutral)
         return q[ok]
 
-    def try_dock(self, dock: np.ndarray, placement: dict | None = None) -> Accepted:
+    def try_dock(self, dock: np.ndarray, placement: dict | None = None, render: bool = True) -> Accepted:
         """Generate the episode at ``dock`` ``(3,)`` with the objects at ``placement``
-        (``{name: (dx, dy, dyaw)}``, None or empty: they stay); raises ``Infeasible``."""
+        (``{name: (dx, dy, dyaw)}``, None or empty: they stay); raises ``Infeasible``. render: False
+        leaves rendered robot points unrendered past the frames the checks need (only checking)."""
         self.timer.lap()
         motions, skill_motion, scene = None, {}, self.scene
         if placement:
@@ -254,7 +254,9 @@ class EpisodeAugmenter:
                 skill_motion = self._skill_motion(motions)
                 scene = self._moved_scene(motions)
         with self.timer("replan"):
-            checker = CollisionChecker(self.robot, dock, scene, margin=self.cfg.collision_margin)
+            checker = CollisionChecker(
+                self.robot, dock, scene, margin=self.cfg.collision_margin, allowed_pairs=self.calibration.allowed_pairs
+            )
             gen = generate_actions(
                 self.parsed,
                 self.robot,
@@ -264,6 +266,8 @@ class EpisodeAugmenter:
                 self.cfg.actions,
                 joint_pos=self.episode.joint_pos,
                 skill_motion=skill_motion,
+                # an object placed elsewhere is not the source: its own dock is replanned then
+                fit=replace(self.calibration.fit, joints=None) if placement else self.calibration.fit,
             )
             # the state the edit will produce, dT @ o_t, checked before paying for synthesis
             src = gen.source_frame
@@ -285,11 +289,11 @@ class EpisodeAugmenter:
                 robot_points=self.cfg.robot_points,
                 arm_links=self.arm_links,
             )
-        checks = {}
         with self.timer("visibility"):
-            checks[RefusalReason.VISIBILITY] = self._visibility(syn, gen)
+            checks = {RefusalReason.VISIBILITY: self._visibility(syn, gen)}
         with self.timer("synthesize"):
-            syn.render()  # the rest of the frames, once the check passed
+            if render:
+                syn.render()  # the rest of the frames, once the check passed
         placed = objT = None
         if self.cfg.placements.active:
             placed = dict(placement or {})
@@ -308,34 +312,11 @@ class EpisodeAugmenter:
         )
 
     def _visibility(self, syn: SyntheticEpisode, gen: GeneratedActions) -> dict | str:
-        camera = self.attrs.camera
-        if camera is None:
+        if self.attrs.camera is None:
             return NO_CAMERA
-        objs, masks = self.parsed.objects, self.parsed.masks
-        syn.render(max(seg["output"][0] - 1, 0) for seg in gen.segments if seg["kind"] == "skill")
-        targets, src_occ, new_occ = [], [], []
-        for seg in gen.segments:
-            if seg["kind"] != SegmentKind.SKILL:
-                continue
-            o = seg["output"][0]
-            t = int(gen.source_frame[o])
-            stage = next((s.stage for s in self.parsed.skills if s.start == seg["source"][0]), 0) or 0
-            k = self.parsed.stage_objects[min(stage, len(self.parsed.stage_objects) - 1)]
-            if k is None:
-                continue
-            on = (masks.labels[t] == objs.labels[k]) & ~masks.moving[t]
-            targets.append(syn.point_cloud[o, on, :3])  # where the placement put the object
-            # the robot as it stands one frame before the skill, at the source dock and at the new
-            # one (the same source frame: the arm moves between frames, a pause or not); the new
-            # one by label, since a rendered robot reorders the points
-            prev = max(o - 1, 0)
-            sp = gen.source_frame[prev]
-            src_occ.append(self.episode.point_cloud[sp, masks.moving[sp], :3])
-            mover = np.isin(syn.point_label[prev], np.unique(masks.labels[sp][masks.moving[sp]]))
-            new_occ.append(syn.point_cloud[prev, mover, :3])
-        if not targets:
-            return "skipped: no segmented target object"
-        return check_visibility(camera, targets, src_occ, new_occ, self.cfg.visibility)
+        if self.calibration.relaxed(OwnDockCheck.VISIBILITY):
+            return RELAXED
+        return episode_visibility(self.attrs.camera, self.episode, self.parsed, syn, gen, self.cfg.visibility)
 
     def proposals(self) -> Iterable[np.ndarray]:
         if self.cfg.docks is not None:
@@ -442,6 +423,7 @@ def run_source_episode(
         aug.parsed.summary()
         | {
             "dock": _r(aug.source_dock),
+            "calibration": aug.calibration.report(),
             "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()},
             "wall_ms": round((time.perf_counter() - t0) * 1000, 3),
         }
@@ -605,7 +587,6 @@ def augment(
         ep.stages_ms["write"] = round(w * 1000, 3)
         timer.total["write"] += w
     timing |= {k: round(v, 4) for k, v in timer.total.items()} | {"total": round(time.perf_counter() - t_job, 4)}
-    warning = attrs.extension_warning()
     report = AugmentReport(
         source=str(source.path),
         episodes=episodes,
@@ -620,9 +601,15 @@ def augment(
         },
         output=str(out_path) if episodes else None,
     )
-    if warning:
-        report.warnings = [warning]
+    if warnings := _warnings(attrs, summaries):  # set only when there are some: unset fields are left out
+        report.warnings = warnings
     return report.to_json()
+
+
+def _warnings(attrs, summaries: list[SourceEpisodeReport]) -> list[str]:
+    """The report's warnings: the attribute's extension keys, then each source episode's own dock's."""
+    own = [f"source episode {s.episode}: {w}" for s in summaries if s.calibration for w in s.calibration.warnings]
+    return [w for w in [attrs.extension_warning()] if w] + own
 
 
 def check_placement_names(spec: PlacementSpec, attrs) -> None:

@@ -21,7 +21,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from .vocabulary import RefusalReason, RobotPoints, SegmentKind
+from .vocabulary import CheckOutcome, OwnDockCheck, RefusalReason, RobotPoints, SegmentKind
 
 Span = tuple[int, int]
 Dock = tuple[float, float, float]
@@ -106,6 +106,17 @@ class SceneObject(ReportModel):
     centre: list[float]
 
 
+class SourceCalibration(ReportModel):
+    """A source episode replayed at its own dock before any dock was proposed
+    (:mod:`.docks.calibration`): each check's outcome, the link pairs whose self-collision is not
+    tested for this source, what was corrected, and the warnings (also in the report's ``warnings``)."""
+
+    checks: dict[OwnDockCheck, CheckOutcome]
+    allowed_pairs: list[tuple[str, str]]
+    corrections: list[str]
+    warnings: list[str]
+
+
 class SourceEpisodeReport(ReportModel):
     """What parsing found in one source episode, and what it cost."""
 
@@ -118,6 +129,8 @@ class SourceEpisodeReport(ReportModel):
     object_method: str
     parse_notes: list[str]
     dock: Dock
+    #: absent from reports written before the source's own dock was checked
+    calibration: SourceCalibration | None = None
     stages_ms: dict[str, float]
     wall_ms: float
     #: the main process's wall time for this source episode (with a pool: the interval between them)

@@ -1,5 +1,5 @@
 """The words of an augmentation, defined once: segment kinds, refusal reasons, parse anchors, motion
-planners and where an output's robot points came from.
+planners, where an output's robot points came from, and the checks of a source's own dock.
 
 StrEnum members compare and serialise as their plain strings, so reports, requests, CLI choices and
 the service's schema all carry the same words. Only the standard library is imported here: the CLI's
@@ -58,3 +58,32 @@ class RobotPoints(StrEnum):
     LINKWISE = "linkwise"
     #: the source's robot points moved with the end effector (no joints)
     RIGID = "rigid"
+
+
+class OwnDockCheck(StrEnum):
+    """A check a source episode is replayed through at its own dock before any dock is proposed
+    (:mod:`dockanywhere.core.docks.calibration`)."""
+
+    #: IK of every frame, and the engine's own IK branch for the start and each skill
+    REACHABILITY = "reachability"
+    SELF_COLLISION = "self_collision"
+    #: the arm at every frame and the base against the scene's points
+    SCENE_COLLISION = "scene_collision"
+    #: the whole per-dock pipeline at the source's own dock (replayed motions, steps)
+    PLANNING = "planning"
+    VISIBILITY = "visibility"
+
+
+class CheckOutcome(StrEnum):
+    """How a check went at a source episode's own dock."""
+
+    PASSED = "passed"
+    #: the source refuted the model, and the model was corrected from the source for that source
+    CORRECTED = "corrected"
+    #: the check refused the source and could not be corrected: it is loosened (a wider IK tolerance)
+    #: or not made (visibility) for that source
+    RELAXED = "relaxed"
+    #: refused at the source's own dock and not correctable (a warning says why)
+    FAILED = "failed"
+    #: not made (visibility of a source without a camera)
+    SKIPPED = "skipped"

@@ -10,6 +10,8 @@
 * :class:`CollisionChecker` tests joint configurations at one dock. Spheres on the base link
   (parent joint 0, i.e. fixed to the dock) are not tested against the scene during planning:
   :meth:`CollisionChecker.base_in_collision` tests them once (a dock inside an obstacle).
+  A checker may leave out link pairs a source episode showed touching (``allowed_pairs``, learned
+  at the source's own dock by :mod:`dockanywhere.core.docks.calibration`).
 
 The caller must remove the robot's own points from the scene cloud.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable
 from pathlib import Path
 
 import numba
@@ -293,11 +296,25 @@ class _Broadphase:
         return out
 
 
+@dataclasses.dataclass(frozen=True)
+class SelfContact:
+    """Two links whose spheres overlap: their names (sphere-model order), the deepest overlap
+    ``depth`` (m, > 0 touching) and the configuration index ``frame`` where it is deepest."""
+
+    links: tuple[str, str]
+    depth: float
+    frame: int
+
+    def describe(self) -> str:
+        return f"{self.links[0]} / {self.links[1]}"
+
+
 class CollisionChecker:
     """Validity of joint configurations (dof,) rad of ``model`` docked at ``dock`` (3,).
 
     margin: extra clearance (m) required between robot spheres and scene points.
     allowed_points_mask: optional (M,) bool over ``scene.points``; True points are ignored.
+    allowed_pairs: link-name pairs ``(a, b)`` (either order) whose self-collision is not tested.
     """
 
     def __init__(
@@ -307,6 +324,7 @@ class CollisionChecker:
         scene: SceneObstacles | None = None,
         margin: float = 0.0,
         allowed_points_mask=None,
+        allowed_pairs: Iterable[tuple[str, str]] = (),
     ) -> None:
         self.model, self.dock, self.margin = model, np.asarray(dock, dtype=np.float64), float(margin)
         self.spheres = sphere_model(model)
@@ -316,8 +334,42 @@ class CollisionChecker:
         self._set_scene(scene)
         sp = self.spheres
         self._mov = np.nonzero(sp.moving)[0]
-        self._pi, self._pj = sp.pairs[:, 0], sp.pairs[:, 1]
+        self.allowed_pairs: tuple[tuple[str, str], ...] = tuple(
+            sorted({(min(a, b), max(a, b)) for a, b in allowed_pairs})
+        )
+        self._pairs = sp.pairs[~self._pair_allowed(self.allowed_pairs)]
+        # contiguous copies: the compiled test sees one array layout whatever was left out
+        self._pi, self._pj = np.ascontiguousarray(self._pairs[:, 0]), np.ascontiguousarray(self._pairs[:, 1])
         self._rsum = sp.radius[self._pi] + sp.radius[self._pj]
+
+    def _pair_allowed(self, allowed) -> np.ndarray:
+        """(P,) bool over ``spheres.pairs``: sphere pairs whose links are an allowed pair."""
+        sp = self.spheres
+        out = np.zeros(len(sp.pairs), dtype=bool)
+        if not allowed:
+            return out
+        names = np.asarray(sp.link_names)
+        a, b = names[sp.link[sp.pairs[:, 0]]], names[sp.link[sp.pairs[:, 1]]]
+        for x, y in allowed:
+            out |= ((a == x) & (b == y)) | ((a == y) & (b == x))
+        return out
+
+    def self_contacts(self, qs) -> list[SelfContact]:
+        """The tested link pairs whose spheres overlap at any of ``qs`` (K, dof) rad, deepest first."""
+        gap = self._self_gap(self.sphere_centers(qs))  # (K, P)
+        if not gap.size or gap.min() > 0:
+            return []
+        sp, names = self.spheres, self.spheres.link_names
+        la, lb = sp.link[self._pi], sp.link[self._pj]
+        key = la * len(names) + lb
+        out = []
+        for k in np.unique(key[(gap <= 0).any(axis=0)]):
+            cols = np.flatnonzero(key == k)
+            sub = gap[:, cols]
+            frame, col = np.unravel_index(int(np.argmin(sub)), sub.shape)
+            links = (names[int(la[cols[0]])], names[int(lb[cols[0]])])
+            out.append(SelfContact(links, float(-sub[frame, col]), int(frame)))
+        return sorted(out, key=lambda c: -c.depth)
 
     def _set_scene(self, scene: SceneObstacles | None) -> None:
         self.scene = scene
@@ -358,11 +410,20 @@ class CollisionChecker:
         lim = np.all((qs >= self.model.lower - 1e-9) & (qs <= self.model.upper + 1e-9), axis=1)
         c = self.sphere_centers(qs)
         ok = lim & _pairs_clear(c, self._pi, self._pj, self._rsum)
+        return ok & self._scene_free(c)
+
+    def scene_free(self, qs) -> np.ndarray:
+        """(K,) bool: the moving spheres at ``qs`` (K, dof) rad clear the scene (+ margin); limits and
+        self-collision are not tested."""
+        return self._scene_free(self.sphere_centers(np.asarray(qs, dtype=np.float64).reshape(-1, self.model.dof)))
+
+    def _scene_free(self, c: np.ndarray) -> np.ndarray:
+        """(K,) bool for sphere centres ``c`` (K, S, 3): the moving spheres clear the scene."""
         if self._grid is None:
-            return ok & np.all(self._scene_gap(c, self._reach) > 0.0, axis=1)
+            return np.all(self._scene_gap(c, self._reach) > 0.0, axis=1)
         r = np.broadcast_to(self.spheres.radius[self._mov] + self.margin, (len(c), len(self._mov)))
         hit = self._grid.any_within(c[:, self._mov].reshape(-1, 3), r.reshape(-1))
-        return ok & ~hit.reshape(len(c), -1).any(axis=1)
+        return np.asarray(~hit.reshape(len(c), -1).any(axis=1))
 
     def is_valid(self, q) -> bool:
         """True when ``q`` (dof,) rad is within limits and collision-free."""
@@ -378,7 +439,7 @@ class CollisionChecker:
         reasons = []
         gap = self._self_gap(c)[0]
         if len(gap) and gap.min() <= 0:
-            a, b = self.spheres.pairs[int(np.argmin(gap))]
+            a, b = self._pairs[int(np.argmin(gap))]
             names = self.spheres.link_names
             reasons.append(
                 f"self-collision {names[self.spheres.link[a]]} / {names[self.spheres.link[b]]} ({-gap.min():.3f} m)"
@@ -422,7 +483,7 @@ class CollisionChecker:
         """A checker at the same dock whose scene lacks the points carrying ``labels``."""
         if self.scene is None:
             return self
-        out = CollisionChecker(self.model, self.dock, None, self.margin)
+        out = CollisionChecker(self.model, self.dock, None, self.margin, allowed_pairs=self.allowed_pairs)
         out._set_scene(self.scene.without_labels(labels))
         return out
 
@@ -431,17 +492,22 @@ class CollisionChecker:
         column under it down to the floor (world z = 0), ignoring points below ``floor_tol`` m."""
         if self.scene is None or self.scene.tree is None:
             return False
+        return bool(self.base_overlap(self.scene.points, floor_tol=floor_tol).any())
+
+    def base_overlap(self, points: np.ndarray, grow: float = 0.0, floor_tol: float = 0.02) -> np.ndarray:
+        """``(M,) bool`` over world ``points`` (M, 3) m: inside the arm base's spheres (+ margin +
+        ``grow`` m) or in the column under the base down to the floor, above ``floor_tol`` m."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         fixed = ~self.spheres.moving
         c = frames.transform_points(self.world_T_origin, self.spheres.center[fixed])
         r = self.spheres.radius[fixed] + self.margin
-        for hit in self.scene.tree.query_ball_point(c, r):
-            if len(hit) and np.any(self.scene.points[hit, 2] > floor_tol):
-                return True
+        above = p[:, 2] > floor_tol
+        pos = r + grow > 0  # a sphere shrunk away by a negative margin holds nothing
+        inside = points_in_spheres(p, c[None, pos], (r + grow)[pos]) if pos.any() else np.zeros(len(p), dtype=bool)
         base = self.model.arm_base(self.dock)[:3, 3]
         radius = float(np.max(np.linalg.norm((c - base)[:, :2], axis=1) + r)) if len(r) else 0.1
-        p = self.scene.points
-        col = (np.linalg.norm(p[:, :2] - base[:2], axis=1) < radius) & (p[:, 2] > floor_tol) & (p[:, 2] < base[2])
-        return bool(col.any())
+        col = (np.linalg.norm(p[:, :2] - base[:2], axis=1) < radius + grow) & (p[:, 2] < base[2])
+        return above & (inside | col)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

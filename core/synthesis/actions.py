@@ -15,6 +15,7 @@ Frames: all poses ``(4, 4)`` world (see ``frames``); joints in radians.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,14 +62,58 @@ class GeneratedActions:
     segments: list[dict]
 
 
-def _ik_start(robot: RobotModel, parsed: ParsedEpisode, source_dock, dock, joint_pos) -> np.ndarray:
+#: the engine's IK tolerance (position m, rotation rad), where a calibration did not relax it
+IK_TOL = (1e-3, 1e-2)
+
+
+@dataclass(frozen=True)
+class SourceFit:
+    """How one source episode's IK runs at every dock, as its calibration at its own dock
+    (:mod:`dockanywhere.core.docks.calibration`) set it; the default is the engine's own choice.
+
+    start: ``(dof,)`` rad the carried start configuration (None: the recorded joints, else IK of the
+    first target from ``neutral``); seeds: skill start frame -> ``(dof,)`` rad seed of that skill's
+    IK at every dock (else the previous skill's last configuration); pos_tol m, rot_tol rad: the IK
+    tolerance; joints: ``(T, dof)`` rad the source's own configuration per frame at its own dock, or
+    None. With joints, the source's own dock (no object moved) replays the source instead of
+    replanning it: the demonstration is what happened there.
+    """
+
+    start: np.ndarray | None = None
+    seeds: Mapping[int, np.ndarray] = field(default_factory=dict)
+    pos_tol: float = IK_TOL[0]
+    rot_tol: float = IK_TOL[1]
+    joints: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if not (self.pos_tol > 0 and self.rot_tol > 0):
+            raise ValueError(f"IK tolerance must be positive, got {self.pos_tol}, {self.rot_tol}")
+        if self.joints is not None and np.asarray(self.joints).ndim != 2:
+            raise ValueError(f"joints: expected (T, dof), got shape {np.shape(self.joints)}")
+        dof = None if self.joints is None else np.shape(self.joints)[1]
+        for name, q in [("start", self.start), *((f"seed {k}", v) for k, v in self.seeds.items())]:
+            if q is not None and (np.ndim(q) != 1 or (dof is not None and len(q) != dof)):
+                raise ValueError(f"{name}: expected a (dof,) configuration, got shape {np.shape(q)}")
+
+    @property
+    def tol(self) -> tuple[float, float]:
+        return self.pos_tol, self.rot_tol
+
+    def replays(self, source_dock, dock) -> bool:
+        """True at the source's own dock when the source's joints are known."""
+        return self.joints is not None and bool(np.array_equal(np.asarray(source_dock), np.asarray(dock)))
+
+
+def _ik_start(
+    robot: RobotModel, parsed: ParsedEpisode, source_dock, dock, joint_pos, tol: tuple[float, float] = IK_TOL
+) -> np.ndarray:
     """Configuration for the carried start pose (same joints as the source, rigidly carried)."""
     if joint_pos is not None:
         return np.asarray(joint_pos[0], dtype=np.float64)
-    res = robot.ik(parsed.action_poses[0], source_dock, robot.neutral)
+    res = robot.ik(parsed.action_poses[0], source_dock, robot.neutral, pos_tol=tol[0], rot_tol=tol[1])
     if not res.ok:
         D = frames.dock_displacement(source_dock, dock)
-        res = robot.ik(D @ parsed.action_poses[0], dock, robot.neutral)
+        res = robot.ik(D @ parsed.action_poses[0], dock, robot.neutral, pos_tol=tol[0], rot_tol=tol[1])
     if not res.ok:
         raise Infeasible(
             RefusalReason.REACHABILITY, f"start pose has no IK solution (off by {res.pos_err * 1000:.1f} mm)"
@@ -76,21 +121,50 @@ def _ik_start(robot: RobotModel, parsed: ParsedEpisode, source_dock, dock, joint
     return res.q
 
 
-def _skill_joints(robot: RobotModel, poses: np.ndarray, dock, q_prev: np.ndarray, seg) -> np.ndarray:
-    first = robot.ik(poses[0], dock, q_prev)
+def skill_track(
+    robot: RobotModel, poses: np.ndarray, dock, seed: np.ndarray, tol: tuple[float, float] = IK_TOL
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The engine's IK of one skill's ``poses`` ``(L, 4, 4)`` world at ``dock``: the first frame from
+    ``seed`` ``(dof,)`` rad (random restarts if that fails), the rest warm-started along the skill.
+    Returns joints ``(L, dof)`` rad, ``ok`` ``(L,)`` bool and the first frame's position error (m)."""
+    first = robot.ik(poses[0], dock, seed, pos_tol=tol[0], rot_tol=tol[1])
     if not first.ok:
+        return np.repeat(first.q[None], len(poses), axis=0), np.zeros(len(poses), dtype=bool), first.pos_err
+    q, ok = robot.ik_trajectory(poses, dock, first.q, pos_tol=tol[0], rot_tol=tol[1])
+    return q, ok, first.pos_err
+
+
+def _skill_joints(
+    robot: RobotModel, poses: np.ndarray, dock, q_prev: np.ndarray, seg, tol: tuple[float, float] = IK_TOL
+) -> np.ndarray:
+    q, ok, first_err = skill_track(robot, poses, dock, q_prev, tol)
+    if not ok[0]:
         raise Infeasible(
             RefusalReason.REACHABILITY,
             f"skill {seg.start}-{seg.stop}: frame {seg.start} has no IK solution "
-            f"from this dock (off by {first.pos_err * 1000:.0f} mm)",
+            f"from this dock (off by {first_err * 1000:.0f} mm)",
         )
-    q, ok = robot.ik_trajectory(poses, dock, first.q)
     if not ok.all():
         bad = seg.start + int(np.nonzero(~ok)[0][0])
         raise Infeasible(
             RefusalReason.REACHABILITY, f"skill {seg.start}-{seg.stop}: frame {bad} has no IK solution from this dock"
         )
     return q
+
+
+def _configurations(robot, parsed, source_dock, dock, joint_pos, fit: SourceFit, skill_poses, replay: bool):
+    """The carried start configuration ``(dof,)`` and each skill's joints ``{start: (L, dof)}`` rad at
+    ``dock``: the source's own where it is replayed, else IK as ``fit`` says (raises reachability)."""
+    if replay:
+        q = np.asarray(fit.joints, dtype=np.float64)
+        return q[0], {seg.start: q[seg.start : seg.stop] for seg in parsed.skills}
+    q_start = fit.start if fit.start is not None else _ik_start(robot, parsed, source_dock, dock, joint_pos, fit.tol)
+    skill_q, q_prev = {}, q_start
+    for seg in parsed.skills:
+        seed = fit.seeds.get(seg.start, q_prev)
+        skill_q[seg.start] = _skill_joints(robot, skill_poses(seg), dock, seed, seg, fit.tol)
+        q_prev = skill_q[seg.start][-1]
+    return q_start, skill_q
 
 
 def generate_actions(
@@ -102,6 +176,7 @@ def generate_actions(
     cfg: ActionConfig,
     joint_pos: np.ndarray | None = None,
     skill_motion: dict[int, np.ndarray] | None = None,
+    fit: SourceFit | None = None,
 ) -> GeneratedActions:
     """Replan one parsed episode for ``dock``; raises ``Infeasible`` with its reason.
 
@@ -110,8 +185,11 @@ def generate_actions(
     A motion held to its source frame count (neither ``scale_frames`` nor ``grow_frames``) that
     cannot cover its way in them without a step ``check_steps`` refuses is refused before planning
     is paid for (after reachability and collision, so that a dock keeps the reason that comes first).
+    fit: the source episode's calibrated IK (:class:`SourceFit`; None: the engine's defaults); at
+    the source's own dock with no object moved, its ``joints`` replay the source, every check made.
     """
     skill_motion = skill_motion or {}
+    fit = fit or SourceFit()
 
     def skill_poses(seg) -> np.ndarray:
         src = parsed.action_poses[seg.start : seg.stop]
@@ -122,14 +200,8 @@ def generate_actions(
         raise Infeasible(
             RefusalReason.COLLISION, "the base at this dock overlaps scene points (dock inside an obstacle)"
         )
-    segs = parsed.segments
-    q_start = _ik_start(robot, parsed, source_dock, dock, joint_pos)
-    skill_q = {}
-    q_prev = q_start
-    for seg in segs:
-        if seg.kind == SegmentKind.SKILL:
-            skill_q[seg.start] = _skill_joints(robot, skill_poses(seg), dock, q_prev, seg)
-            q_prev = skill_q[seg.start][-1]
+    replay = fit.replays(source_dock, dock) and not skill_motion
+    q_start, skill_q = _configurations(robot, parsed, source_dock, dock, joint_pos, fit, skill_poses, replay)
     endpoints = [q_start] + [q[0] for q in skill_q.values()] + [q[-1] for q in skill_q.values()]
     checker.allow_contacts(endpoints, labels=target_labels(parsed))
     if not checker.is_valid(q_start):
@@ -138,6 +210,37 @@ def generate_actions(
             f"the carried start configuration collides at this dock ({checker.why_invalid(q_start)})",
         )
     check_skill_collisions(checker, parsed, skill_q)
+    if replay:
+        assert fit.joints is not None  # replays() says so
+        return _replayed(parsed, checker, np.asarray(fit.joints, dtype=np.float64))
+    return _assembled(parsed, robot, checker, source_dock, dock, cfg, skill_motion, skill_poses, q_start, skill_q)
+
+
+def _replayed(parsed: ParsedEpisode, checker: CollisionChecker, joints: np.ndarray) -> GeneratedActions:
+    """The source itself at its own dock: its targets and ``joints`` ``(T, dof)`` rad, every motion
+    frame checked as a planned one would be; raises ``Infeasible`` naming a colliding frame."""
+    segs = []
+    for seg in parsed.segments:
+        if seg.kind == SegmentKind.MOTION:
+            ok = checker.valid_batch(joints[seg.start : seg.stop])
+            if not ok.all():
+                bad = seg.start + int(np.flatnonzero(~ok)[0])
+                raise Infeasible(
+                    RefusalReason.COLLISION,
+                    f"motion {seg.start}-{seg.stop}: frame {bad} collides at the source's own dock "
+                    f"({checker.why_invalid(joints[bad])})",
+                )
+        segs.append({"kind": seg.kind, "source": [seg.start, seg.stop], "output": [seg.start, seg.stop]})
+    frames_ = np.arange(len(parsed.action_poses))
+    return GeneratedActions(parsed.action_poses.copy(), joints.copy(), frames_, segs)
+
+
+def _assembled(
+    parsed, robot, checker, source_dock, dock, cfg: ActionConfig, skill_motion, skill_poses, q_start, skill_q
+) -> GeneratedActions:
+    """The episode at ``dock``: skills at their (checked) joints ``skill_q``, motions replanned
+    between them from ``q_start`` (see :func:`generate_actions`)."""
+    segs = parsed.segments
     # the largest state step allowed (m), as check_steps reckons it
     limit = cfg.max_step_factor * float(
         np.linalg.norm(np.diff(parsed.ee_poses[:, :3, 3], axis=0), axis=1).max(initial=0)
@@ -301,6 +404,9 @@ def _plan(
 
 #: frame counts tried by ``_grown`` before it leaves the refusal to ``check_steps``
 _GROW_TRIES = 12
+#: the most frames ``_grown`` gives a motion, as a multiple of the count it was given: a step that
+#: no count fixes (the path starts off the state it must join) is left to ``check_steps`` to refuse
+_GROW_MAX = 20
 
 
 def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start: bool, ends: StateEnds) -> np.ndarray:
@@ -309,8 +415,9 @@ def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start
 
     The path is sampled at uniform end-effector speed, so its steps shrink about as its frame count
     grows: each try scales the count by the largest step over the limit (at least one more frame),
-    and a count that passes is then lowered while one fewer frame passes too. After ``_GROW_TRIES``
-    the last try is returned and ``check_steps`` refuses the dock.
+    and a count that passes is then lowered while one fewer frame passes too. After ``_GROW_TRIES``,
+    or at ``_GROW_MAX`` times the count it was given, the last try is returned and ``check_steps``
+    refuses the dock.
     """
 
     def step(q: np.ndarray) -> float:
@@ -321,7 +428,9 @@ def _grown(robot, dock, seg, timing: UniformTiming, q: np.ndarray, include_start
         return q
     start = m = len(q)
     for _ in range(_GROW_TRIES):
-        m = max(m + 1, int(np.ceil(m * over / ends.limit)))
+        if m >= _GROW_MAX * start:
+            break
+        m = min(_GROW_MAX * start, max(m + 1, int(np.ceil(m * over / ends.limit))))
         q = timing.sample(m, include_start=include_start)
         over = step(q)
         if over <= ends.limit + 1e-6 and m != ends.avoid:
@@ -350,4 +459,14 @@ def check_steps(new_positions: np.ndarray, source_positions: np.ndarray, factor:
         )
 
 
-__all__ = ["ActionConfig", "GeneratedActions", "StateEnds", "check_steps", "generate_actions", "motion_source_frames"]
+__all__ = [
+    "IK_TOL",
+    "ActionConfig",
+    "GeneratedActions",
+    "SourceFit",
+    "StateEnds",
+    "check_steps",
+    "generate_actions",
+    "motion_source_frames",
+    "skill_track",
+]

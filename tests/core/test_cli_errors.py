@@ -125,3 +125,6 @@ def test_inspect_shows_segments_and_objects():
     seg = info["parsed"][0]["segments"]
     assert [s["kind"] for s in seg] == ["motion", "skill", "motion", "skill"]
     assert len(info["parsed"][0]["objects"]) >= 2
+    # each episode replayed at its own dock through every check
+    cal = info["parsed"][0]["calibration"]
+    assert cal["checks"]["self_collision"] == "passed" and cal["warnings"] == []

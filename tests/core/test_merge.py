@@ -9,8 +9,9 @@ import pytest
 import zarr
 from dockanywhere.core.dataset import load_description, open_dataset
 from dockanywhere.core.docks.proposals import SampleSpec
-from dockanywhere.core.merge import merge_parts
+from dockanywhere.core.merge import merge_parts, merge_reports
 from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment
+from dockanywhere.core.report import AugmentReport
 
 DEMOGEN = Path(__file__).resolve().parents[2] / "data" / "demogen"
 SPECS = Path(__file__).resolve().parents[1] / "data" / "demogen"
@@ -65,3 +66,26 @@ def test_empty_parts_are_reported_not_written(tmp_path: Path) -> None:
     assert not (tmp_path / "p.zarr").exists() and list(tmp_path.iterdir()) == []
     with pytest.raises(AugmentError, match="no dock was accepted"):
         merge_parts([(None, rep)], tmp_path / "m.zarr")
+
+
+def test_merged_warnings_are_each_parts_in_order_once() -> None:
+    """A warning about the source is in every part, one about a source episode in that episode's
+    part: merged, each appears once, in the order one whole run lists them."""
+
+    def part(*warnings: str) -> AugmentReport:
+        return AugmentReport(
+            source="s",
+            warnings=list(warnings),
+            episodes=[],
+            rejected=[],
+            source_episodes=[],
+            timing={},
+            feasibility={},
+            output=None,
+        )
+
+    ext = "keys of the 'dockanywhere' attribute that the contract does not list are kept and carried: notes"
+    parts = [part(ext, "source episode 0: a"), part(ext), part(ext, "source episode 2: b", "source episode 2: c")]
+    merged = merge_reports(parts, None)
+    assert merged["warnings"] == [ext, "source episode 0: a", "source episode 2: b", "source episode 2: c"]
+    assert "warnings" not in merge_reports([part(), part()], None)

@@ -140,3 +140,18 @@ def test_compiled_validity_agrees_with_the_kdtree(robot, monkeypatch, margin):
     np.testing.assert_array_equal(got, want)
     assert 0 < got.sum() < len(qs)  # both outcomes occur
     np.testing.assert_array_equal(got, [checker.why_invalid(q) == "" for q in qs])
+
+
+def test_an_allowed_pair_is_left_out_of_the_self_collision_test():
+    robot = RobotModel.from_config()
+    dock = np.zeros(3)
+    free = CollisionChecker(robot, dock)
+    q = np.array(robot.neutral)
+    q[5] = robot.lower[5]  # the wrist folded flat onto the hand
+    contacts = free.self_contacts(q[None])
+    assert contacts and not free.is_valid(q)
+    allowed = CollisionChecker(robot, dock, allowed_pairs=[c.links[::-1] for c in contacts])
+    assert allowed.is_valid(q) and allowed.self_contacts(q[None]) == []
+    assert allowed.without_labels({2}).allowed_pairs == allowed.allowed_pairs
+    one = CollisionChecker(robot, dock, allowed_pairs=[contacts[0].links])
+    assert contacts[0].describe() not in one.why_invalid(q)
