@@ -59,6 +59,19 @@ class IngestLimits:
     max_attribute_bytes: int
     max_summary_bytes: int
 
+    @classmethod
+    def from_settings(cls, s: Any) -> IngestLimits:
+        """The limits of a deployment's :class:`~.settings.Settings`."""
+        return cls(**{f: getattr(s, f) for f in cls.__dataclass_fields__})
+
+    def open_limits(self) -> dict[str, Any]:
+        """The decoded-size bounds as ``open_dataset`` takes them (the API and the workers apply the same)."""
+        return {
+            "max_decoded_bytes": self.max_decoded_bytes,
+            "max_compression_ratio": self.max_compression_ratio,
+            "max_attribute_bytes": self.max_attribute_bytes,
+        }
+
 
 @dataclass(frozen=True)
 class IngestRequest:

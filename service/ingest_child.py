@@ -71,13 +71,7 @@ def _validate(request: IngestRequest, folder: Path) -> dict[str, Any]:
     root = extract_zarr_zip(
         folder / ZIP_NAME, folder / "x", max_unzipped_bytes=lim.max_unzipped_bytes, max_entries=lim.max_zip_entries
     )
-    source = open_dataset(
-        root,
-        desc,
-        max_decoded_bytes=lim.max_decoded_bytes,
-        max_compression_ratio=lim.max_compression_ratio,
-        max_attribute_bytes=lim.max_attribute_bytes,
-    )
+    source = open_dataset(root, desc, **lim.open_limits())
     summary = summarise(source, root)
     size = len(json.dumps(summary))
     if size > lim.max_summary_bytes:

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from dockanywhere.service import keys
+from dockanywhere.service.ingest import IngestLimits
 from dockanywhere.service.records import Records
 from dockanywhere.service.settings import Settings, get_settings
 from dockanywhere.service.storage import ObjectStore, open_store
@@ -123,12 +124,7 @@ class WorkerContext:
     @property
     def dataset_limits(self) -> dict[str, Any]:
         """The upload's decoded-size bounds, as ``open_dataset`` takes them (the API validated under the same)."""
-        s = self.settings
-        return {
-            "max_decoded_bytes": s.max_decoded_bytes,
-            "max_compression_ratio": s.max_compression_ratio,
-            "max_attribute_bytes": s.max_attribute_bytes,
-        }
+        return IngestLimits.from_settings(self.settings).open_limits()
 
     def source_dataset(self, dataset_id: str) -> tuple[Path, Path | None]:
         """The uploaded dataset's zarr folder and its description file (or None), cached locally.

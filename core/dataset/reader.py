@@ -28,7 +28,6 @@ from .audit import (
     GroupAudit,
     audit_group,
     check_expanded_size,
-    check_file_size,
 )
 from .contract import (
     ATTR_NAME,
@@ -364,9 +363,8 @@ def _check_dtype(key: str, arr: zarr.Array, want: str) -> None:
     raise DatasetError(f"{key}: dtype {dt}, the contract needs {want}")
 
 
-def _read_attrs(g: zarr.Group, p: Path, max_attribute_bytes: int) -> dict[str, Any] | None:
-    if (p / ".zattrs").is_file():
-        check_file_size(p / ".zattrs", max_attribute_bytes, ".zattrs")
+def _read_attrs(g: zarr.Group, max_attribute_bytes: int) -> dict[str, Any] | None:
+    """The root ``dockanywhere`` attribute; its file's size was audited before zarr opened the group."""
     try:
         raw = g.attrs.asdict()
     except Exception as e:
@@ -483,7 +481,7 @@ def _present(audit: GroupAudit, arr: zarr.Array) -> int:
 def _resolve_description(
     g: zarr.Group, p: Path, description: Description | Mapping[str, Any] | str | Path | None, max_attribute_bytes: int
 ) -> tuple[Description, bool]:
-    raw = _read_attrs(g, p, max_attribute_bytes)
+    raw = _read_attrs(g, max_attribute_bytes)
     given = load_description(description) if description is not None else None
     if raw is None:
         if given is None:

@@ -28,7 +28,6 @@ from ...records import DatasetRecord, new_id
 from ...records.store import MAX_OFFSET
 from ...schemas.datasets import DatasetList, DatasetPublic, DatasetSummary, InspectState
 from ...schemas.errors import COMMON, error
-from ...settings import Settings
 from ..deps import AppState, OwnerDep, StateDep
 from ..limits import upload_over_limit
 
@@ -66,18 +65,6 @@ def _copy_limited(src, dst: Path, limit: int) -> int:
     return n
 
 
-def _limits(s: Settings) -> IngestLimits:
-    return IngestLimits(
-        max_unzipped_bytes=s.max_unzipped_bytes,
-        max_zip_entries=s.max_zip_entries,
-        max_decoded_bytes=s.max_decoded_bytes,
-        max_compression_ratio=s.max_compression_ratio,
-        max_describe_bytes=s.max_describe_bytes,
-        max_attribute_bytes=s.max_attribute_bytes,
-        max_summary_bytes=s.max_summary_bytes,
-    )
-
-
 def _upload_name(upload: UploadFile) -> str:
     return PurePath((upload.filename or "dataset.zip").replace("\\", "/")).name[:255] or "dataset.zip"
 
@@ -107,7 +94,7 @@ def _ingest(
             upload_name=_upload_name(upload),
             has_describe=describe is not None,
             has_metadata=metadata is not None,
-            limits=_limits(s),
+            limits=IngestLimits.from_settings(s),
         )
         try:
             summary = validate_upload(request, max_memory_bytes=s.ingest_max_memory_bytes, timeout_s=s.ingest_timeout_s)
