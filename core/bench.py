@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .augment import AugmentConfig, augment
 from .dataset import BackgroundWriter, DatasetWriter, SourceDataset
-from .pipeline import AugmentConfig, augment
-from .vocabulary import RefusalReason
+from .report import AugmentReport, EpisodeReport
 
 
 def _copy_time(source: SourceDataset, out: Path, episodes: list[int]) -> float:
@@ -29,7 +29,7 @@ def _copy_time(source: SourceDataset, out: Path, episodes: list[int]) -> float:
     return (time.perf_counter() - t0) / len(episodes)
 
 
-def _per_output(report: dict) -> tuple[list[float], dict[str, list[float]]]:
+def _per_output(report: AugmentReport) -> tuple[list[float], dict[str, list[float]]]:
     """Main-thread wall milliseconds per output episode, and stage times per episode.
 
     An output's wall time is its own (replan, synthesize, visibility, waiting for
@@ -37,25 +37,27 @@ def _per_output(report: dict) -> tuple[list[float], dict[str, list[float]]]:
     outputs (read, parse, refused docks) and of the job's final flush. The writer
     thread's "write" time overlaps this and is reported as a stage only.
     """
-    outputs: dict[int, list[dict]] = {}
-    for ep in report["episodes"]:
-        outputs.setdefault(ep["source_episode"], []).append(ep)
-    close_ms = report["timing"].get("close", 0.0) * 1000 / max(len(report["episodes"]), 1)
+    outputs: dict[int, list[EpisodeReport]] = {}
+    for ep in report.episodes:
+        outputs.setdefault(ep.source_episode, []).append(ep)
+    close_ms = report.timing.get("close", 0.0) * 1000 / max(len(report.episodes), 1)
     totals: list[float] = []
     stages: dict[str, list[float]] = {}
-    for src in report["source_episodes"]:
-        eps = outputs.get(src["episode"], [])
+    for src in report.source_episodes:
+        eps = outputs.get(src.episode, [])
         if not eps:
             continue
-        share = {k: v / len(eps) for k, v in src["stages_ms"].items()}
-        if report.get("workers", 1) > 1:  # children overlap: only the parent's interval is wall time
-            own = [src["interval_ms"] / len(eps)] * len(eps)
+        share = {k: v / len(eps) for k, v in src.stages_ms.items()}
+        interval = src.interval_ms
+        assert interval is not None  # augment times every source episode it ran
+        if (report.workers or 1) > 1:  # children overlap: only the parent's interval is wall time
+            own = [interval / len(eps)] * len(eps)
         else:
-            overhead = (src["interval_ms"] - sum(e["wall_ms"] for e in eps)) / len(eps)
-            own = [e["wall_ms"] + overhead for e in eps]
+            overhead = (interval - sum(e.wall_ms for e in eps)) / len(eps)
+            own = [e.wall_ms + overhead for e in eps]
         for ep, t in zip(eps, own, strict=True):
             totals.append(t + close_ms)
-            for k, v in (ep["stages_ms"] | share).items():
+            for k, v in (ep.stages_ms | share).items():
                 stages.setdefault(k, []).append(v)
     return totals, stages
 
@@ -76,8 +78,9 @@ def run_bench(source: SourceDataset, cfg: AugmentConfig, repeat: int = 3, worker
             totals += t
             for k, v in s.items():
                 stages.setdefault(k, []).extend(v)
-            accepted += len(report["episodes"])
-            rejected += sum(1 for x in report["rejected"] if x["reason"] != RefusalReason.BUDGET)
+            summary = report.summary()
+            accepted += summary.episodes
+            rejected += summary.rejected
             copies.append(_copy_time(source, Path(tmp) / f"copy{r}.zarr", episodes))
     ms = np.asarray(totals)
     copy_ms = np.asarray(copies) * 1000

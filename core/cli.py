@@ -12,10 +12,7 @@ import os
 import sys
 from collections.abc import Callable
 
-from .docks import defaults
-from .parsing import defaults as parse_defaults
-from .synthesis import defaults as frame_defaults
-from .vocabulary import Anchor, Planner, RefusalReason, RobotPoints
+from .vocabulary import RefusalReason
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
@@ -24,21 +21,6 @@ USER_ERRORS: tuple[type[BaseException], ...] = (
     NotADirectoryError,
     PermissionError,
 )
-
-
-def _pair(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected lo,hi, got {text!r}") from None
-    return lo, hi
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
 def _add_source_args(p: argparse.ArgumentParser) -> None:
@@ -56,22 +38,21 @@ def _add_source_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gripper-closed", type=float, default=1.0)
 
 
-def _add_augment_args(p: argparse.ArgumentParser) -> None:
+def _add_augment_args(p: argparse.ArgumentParser, *, export: bool = False) -> None:
+    """The augmentation request's flags (built from ``core.request``'s models) plus ``--workers``;
+    ``export``: also the output-format option, for commands whose server publishes it."""
+    from .request import AugmentOptions, AugmentRequest, PlacementSample, SampleSpec
+    from .request.flags import add_model_flags
+
     g = p.add_argument_group("docks")
-    g.add_argument("--docks", type=int, metavar="N", help="sample N feasible docks per source episode")
     g.add_argument(
         "--dock",
         action="append",
         metavar="X,Y,YAW",
         help="explicit dock (m, m, rad); repeatable; write --dock=-0.1,0,0 for negative x",
     )
-    g.add_argument("--seed", type=int, default=defaults.SEED)
-    g.add_argument("--distance-ratio", type=_pair, default=defaults.DISTANCE_RATIO, metavar="LO,HI")
-    g.add_argument("--bearing-deg", type=_pair, default=defaults.BEARING_DEG, metavar="LO,HI")
-    g.add_argument("--yaw-deg", type=_pair, default=defaults.YAW_DEG, metavar="LO,HI")
-    g.add_argument(
-        "--budget", type=int, help=f"proposals per source episode (default {defaults.PROPOSALS_PER_DOCK} x N)"
-    )
+    flags = add_model_flags(g, SampleSpec, ("sample",))
+    flags += add_model_flags(g, AugmentRequest, only=("seed",))
     g = p.add_argument_group("object placements (each dock x each placement is one output)")
     g.add_argument(
         "--placement",
@@ -79,48 +60,10 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         metavar="NAME=DX,DY,DYAW[;NAME=...]",
         help="move objects by (dx m, dy m, dyaw rad) about their centres; repeatable, one output each",
     )
-    g.add_argument("--placements", type=int, metavar="M", help="sample M placements per dock (default 0: objects stay)")
-    g.add_argument(
-        "--placement-xy-m",
-        type=float,
-        default=defaults.PLACEMENT_XY_M,
-        metavar="R",
-        help="sampled shift within a disc (m)",
-    )
-    g.add_argument(
-        "--placement-yaw-deg",
-        type=float,
-        default=defaults.PLACEMENT_YAW_DEG,
-        metavar="Y",
-        help="sampled turn within +-Y deg",
-    )
-    g = p.add_argument_group("method")
-    g.add_argument("--threshold", type=float, default=parse_defaults.THRESHOLD_M, help="skill distance threshold (m)")
-    g.add_argument("--anchor", choices=list(Anchor), default=parse_defaults.ANCHOR)
-    g.add_argument("--no-fine-motion", action="store_true", help="skills are only the near-target frames")
-    g.add_argument("--boundaries", type=_ints, metavar="0,S1,M2,S2", help="manual segment starts")
-    g.add_argument(
-        "--scale-frames",
-        action=argparse.BooleanOptionalAction,
-        default=frame_defaults.SCALE_FRAMES,
-        help="scale motion frame counts with path length",
-    )
-    g.add_argument(
-        "--grow-frames",
-        action=argparse.BooleanOptionalAction,
-        default=frame_defaults.GROW_FRAMES,
-        help="give a motion that would jump at its frame count the fewest more frames that do not "
-        "(--no-grow-frames: refuse the dock)",
-    )
-    g.add_argument("--planner", choices=list(Planner), default=Planner.RRT_CONNECT, help="OMPL planner of the motions")
-    g.add_argument(
-        "--robot-points",
-        choices=list(RobotPoints),
-        help="how the robot's points are built (default: the most faithful the source allows: rendered from "
-        "the robot model with joint positions and a camera, moved link by link with joint positions, moved "
-        "with the end effector otherwise); linkwise costs a fraction of rendering",
-    )
-    g.add_argument("--episodes", type=_ints, help="only these source episodes")
+    flags += add_model_flags(g, PlacementSample, ("placements",))
+    g = p.add_argument_group("method, validation and output")
+    flags += add_model_flags(g, AugmentOptions, ("options",), exclude=() if export else ("export",))
+    flags += add_model_flags(g, AugmentRequest, only=("episodes",))
     g.add_argument(
         "--workers",
         type=int,
@@ -128,18 +71,7 @@ def _add_augment_args(p: argparse.ArgumentParser) -> None:
         help="source episodes augmented at once in forked processes (default: one per CPU core; "
         "the output is the same for any number)",
     )
-    g = p.add_argument_group("validation")
-    g.add_argument(
-        "--validate",
-        choices=["sim"],
-        help="sim: replay every output episode in ManiSkill and keep only those whose task succeeds "
-        "(needs a dataset recorded in the simulator, with meta/env_seed)",
-    )
-    g.add_argument(
-        "--sim-task",
-        metavar="TASK",
-        help="the ManiSkill task to replay in, e.g. PickCube-v1 (default: the one the source was recorded in)",
-    )
+    p.set_defaults(augment_flags=flags)
 
 
 Handler = Callable[[argparse.Namespace], int]
@@ -151,9 +83,17 @@ class Parser(argparse.ArgumentParser):
     handlers: dict[str, Handler]
 
 
-def build_parser(extensions=()) -> Parser:
-    """The parser; each extension ``register(subparsers) -> {command: handler}`` adds its commands
-    (the service adds ``serve`` and ``submit``), recorded in ``parser.handlers``."""
+#: entry-point group through which other packages add commands (the service adds serve, submit, jobs, ...)
+COMMAND_GROUP = "dockanywhere.commands"
+
+
+def build_parser() -> Parser:
+    """The parser. Every command comes from one rule: a ``register(subparsers) -> {command: handler}``
+    function, the core's own (:data:`CORE_REGISTRARS`) then those of the installed packages' entry points
+    in :data:`COMMAND_GROUP`; the handlers are recorded in ``parser.handlers``."""
+    from importlib import import_module
+    from importlib.metadata import entry_points
+
     parser = Parser(
         prog="dockanywhere",
         description=(
@@ -162,6 +102,16 @@ def build_parser(extensions=()) -> Parser:
         ),
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    parser.handlers = {}
+    registrars = [import_module(m, __package__).register for m in CORE_REGISTRARS]
+    registrars += [ep.load() for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda ep: ep.name)]
+    for register in registrars:
+        parser.handlers |= register(sub)
+    return parser
+
+
+def register(sub) -> dict[str, Handler]:
+    """``inspect``, ``augment``, ``plot`` and ``bench``."""
     p = sub.add_parser("inspect", help="episodes, segments, objects and source docks of a dataset")
     _add_source_args(p)
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -190,24 +140,7 @@ def build_parser(extensions=()) -> Parser:
     _add_source_args(p)
     _add_augment_args(p)
     p.add_argument("--repeat", type=int, default=3)
-    parser.handlers = dict(COMMANDS)
-    from .experiments.cli import register as register_experiment
-    from .sim.cli import register as register_sim
-    from .sim.cli import run as run_sim
-    from .training.cli import register as register_training
-    from .viz.cli import register as register_view
-
-    parser.handlers |= register_training(sub)
-    parser.handlers |= register_view(sub)
-    from .formats.cli import register as register_formats
-
-    parser.handlers |= register_formats(sub)
-    parser.handlers |= register_experiment(sub)
-    register_sim(sub)
-    parser.handlers["sim"] = run_sim
-    for register in extensions:
-        parser.handlers |= register(sub)
-    return parser
+    return {"inspect": cmd_inspect, "augment": cmd_augment, "plot": cmd_plot, "bench": cmd_bench}
 
 
 def load_source(args):
@@ -233,54 +166,54 @@ def load_source(args):
     return open_dataset(args.source, desc)
 
 
-def augment_request(args) -> dict:
-    """The JSON request (``core.request``) the flags describe: the same one the service takes."""
-    if (args.docks is None) == (args.dock is None):
+def augment_request(args):
+    """The ``AugmentRequest`` the flags describe: the same one the service takes."""
+    from pydantic import ValidationError
+
+    from .docks.placements import parse_placement
+    from .docks.proposals import parse_dock
+    from .request import AugmentRequest
+    from .request.flags import values_from_args
+
+    flags = {f.path: f.flag for f in args.augment_flags}
+    body = values_from_args(args, args.augment_flags)
+    sample, placements = body.pop("sample", {}), body.pop("placements", {})
+    if args.dock is not None:
+        if sample:
+            raise ValueError(f"{flags['sample', next(iter(sample))]}: only with --docks N (sampled docks), not --dock")
+        body["docks"] = [parse_dock(d).tolist() for d in args.dock]
+    elif "count" not in sample:
         raise ValueError("give --docks N or one or more --dock x,y,yaw")
-    req: dict = {
-        "seed": args.seed,
-        "episodes": list(args.episodes) if args.episodes else None,
-        "options": {
-            "threshold": args.threshold,
-            "anchor": args.anchor,
-            "fine_motion": not args.no_fine_motion,
-            "boundaries": list(args.boundaries) if args.boundaries else None,
-            "scale_frames": args.scale_frames,
-            "grow_frames": args.grow_frames,
-            "planner": args.planner,
-            "robot_points": args.robot_points,
-            "validate": args.validate,
-            "sim_task": args.sim_task,
-        },
-    }
-    if args.docks is not None:
-        req["sample"] = {
-            "count": args.docks,
-            "distance_ratio": list(args.distance_ratio),
-            "bearing_deg": list(args.bearing_deg),
-            "yaw_deg": list(args.yaw_deg),
-            "budget": args.budget,
-        }
     else:
-        req["docks"] = list(args.dock)
-    if args.placement and args.placements:
-        raise ValueError("give --placement (explicit) or --placements M (sampled), not both")
+        body["sample"] = sample
+    if placements.get("count") == 0:  # "--placements 0": objects stay
+        placements.pop("count")
     if args.placement:
-        req["placements"] = list(args.placement)
-    elif args.placements:
-        req["placements"] = {"count": args.placements, "xy_m": args.placement_xy_m, "yaw_deg": args.placement_yaw_deg}
-    return req
+        if placements:
+            raise ValueError("give --placement (explicit) or --placements M (sampled), not both")
+        body["placements"] = [{n: list(d) for n, d in parse_placement(t).items()} for t in args.placement]
+    elif placements:
+        if "count" not in placements:
+            raise ValueError(f"{flags['placements', next(iter(placements))]}: only with --placements M")
+        body["placements"] = placements
+    try:
+        return AugmentRequest.model_validate(body)
+    except ValidationError as e:
+        raise ValueError(_flag_error(e, flags)) from None
 
 
-def augment_config(args):
-    """An ``AugmentConfig`` from the parsed flags."""
-    from .request import augment_config_from_request
+def _flag_error(e, flags: dict[tuple[str, ...], str]) -> str:
+    """A refused request in the user's terms: the flag that set the bad value, else the field's path."""
+    from .request.fields import one_line
 
-    return augment_config_from_request(augment_request(args))
+    loc = tuple(str(p) for p in e.errors()[0]["loc"])
+    flag = next((flags[loc[:n]] for n in range(len(loc), 0, -1) if loc[:n] in flags), None)
+    line = one_line(e)
+    return f"{flag}: {line.partition(': ')[2]}" if flag and ": " in line else line
 
 
 def cmd_inspect(args) -> int:
-    from .inspect import format_inspection, inspect_dataset
+    from .inspection import format_inspection, inspect_dataset
 
     info = inspect_dataset(load_source(args), calibrate=args.calibrate)
     print(json.dumps(info, indent=1) if args.json else format_inspection(info))
@@ -289,27 +222,26 @@ def cmd_inspect(args) -> int:
 
 def cmd_augment(args) -> int:
     from .atomic import write_json_atomic
-    from .pipeline import augment
-    from .report import parse_report
-    from .request import augment_config_from_request, validation_from_request
+    from .augment import augment, augment_validated
 
     req = augment_request(args)
-    cfg = augment_config_from_request(req)
+    cfg = req.to_config()
     source = load_source(args)
     if args.state_key:
         from .dataset import STATE_KEYS
 
         source.attrs = source.attrs.replace(state_key=next(k for k in STATE_KEYS if k.endswith("/" + args.state_key)))
-    validation = validation_from_request(req, args.source)
+    validation = req.validation(args.source)
+    progress = not args.no_progress
     if validation is None:
-        report = augment(
-            source, args.out, cfg, overwrite=args.overwrite, progress=not args.no_progress, workers=args.workers
-        )
+        rep = augment(source, args.out, cfg, overwrite=args.overwrite, progress=progress, workers=args.workers)
     else:
-        report = _augment_validated(source, cfg, validation.task, args)
+        task = validation.task
+        rep = augment_validated(
+            source, args.out, cfg, task, overwrite=args.overwrite, progress=progress, workers=args.workers
+        )
     if args.report:
-        write_json_atomic(args.report, report, indent=1)
-    rep = parse_report(report)
+        write_json_atomic(args.report, rep.to_json(), indent=1)
     for warning in rep.warnings or []:
         print(f"dockanywhere: warning: {warning}", file=sys.stderr)
     n_sim = rep.refusals(RefusalReason.SIMULATION)
@@ -317,28 +249,6 @@ def cmd_augment(args) -> int:
     sim = f", {n_sim} failed in simulation" if validation is not None else ""
     print(f"wrote {args.out}: {len(rep.episodes)} episodes, {n_rej} docks refused{sim}, {rep.timing['total']:.2f} s")
     return 0
-
-
-def _augment_validated(source, cfg, task: str, args) -> dict:
-    """Augment into a hidden directory beside ``--out``, then write only the episodes that succeed in
-    ``task`` to ``--out``: unvalidated data never appears under the final name."""
-    import tempfile
-    from pathlib import Path
-
-    from .pipeline import augment
-    from .sim.validate import keep_successes, require_simulator
-
-    require_simulator()
-    out = Path(args.out).expanduser().absolute()
-    if (out.exists() or out.is_symlink()) and not args.overwrite:  # before the augmentation's minutes, not after
-        raise FileExistsError(f"{out} already exists (pass --overwrite to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.unvalidated-") as tmp:
-        unvalidated = Path(tmp) / "augmented.zarr"
-        report = augment(source, unvalidated, cfg, progress=not args.no_progress, workers=args.workers)
-        return keep_successes(
-            unvalidated, report, task, args.out, progress=not args.no_progress, overwrite=args.overwrite
-        )
 
 
 def cmd_plot(args) -> int:
@@ -352,22 +262,32 @@ def cmd_plot(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
-    if args.validate:
+    req = augment_request(args)
+    if req.options.validate_mode:
         raise ValueError("bench times the augmentation alone: leave out --validate")
-    print(
-        json.dumps(
-            run_bench(load_source(args), augment_config(args), repeat=args.repeat, workers=args.workers), indent=1
-        )
-    )
+    print(json.dumps(run_bench(load_source(args), req.to_config(), repeat=args.repeat, workers=args.workers), indent=1))
     return 0
 
 
-COMMANDS = {"inspect": cmd_inspect, "augment": cmd_augment, "plot": cmd_plot, "bench": cmd_bench}
+#: the core's modules with a ``register``, in the order of the help's command list
+CORE_REGISTRARS = (
+    __name__,
+    ".training.cli",
+    ".viz.cli",
+    ".formats.cli",
+    ".experiments.cli",
+    ".sim.cli",
+)
 
 
-def main(argv: list[str] | None = None, extensions=()) -> int:
-    parser = build_parser(extensions)
-    args = parser.parse_args(argv)
+def main(argv: list[str] | None = None) -> int:
+    """The ``dockanywhere`` command."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except argparse.ArgumentError as e:  # a subparser's own error, raised rather than printed
+        print(f"dockanywhere: error: {e}", file=sys.stderr)
+        return 2
     try:
         return parser.handlers[args.command](args)
     except USER_ERRORS as e:

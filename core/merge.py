@@ -1,6 +1,6 @@
 """Assemble an augmentation that ran in parts (one per source episode) into one dataset.
 
-A job split over several workers runs :func:`pipeline.augment` once per part
+A job split over several workers runs :func:`.augment.augment` once per part
 with ``cfg.episodes`` set to that part's source episodes. Dock sampling is
 seeded by (seed, source episode) and planning by its own seed, so the parts
 concatenated in order are the same dataset, episode for episode and byte for
@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from .dataset import DatasetWriter, open_dataset
+from .dataset.writer import compression_level_of
 from .docks.feasibility import simulation_summary
-from .pipeline import AugmentError
+from .errors import AugmentError
 from .report import AugmentReport, ReportLike, SimulationCounts, nothing_accepted, parse_report
 from .vocabulary import RefusalReason
 
@@ -81,7 +82,8 @@ def merge_parts(
     if not paths:
         raise AugmentError(nothing_accepted([r for rep in reports for r in rep.rejected]))
     first = open_dataset(paths[0])
-    with DatasetWriter(out_path, first.attrs, overwrite=overwrite) as w:
+    level = compression_level_of(paths[0])  # the parts were written with the request's level
+    with DatasetWriter(out_path, first.attrs, overwrite=overwrite, compression_level=level) as w:
         for path in paths:
             ds = open_dataset(path)
             if ds.attrs.to_dict() != first.attrs.to_dict():

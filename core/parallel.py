@@ -13,7 +13,7 @@ A child that dies (the OOM killer, a crash in a native library) stops the run
 with :class:`WorkerDied` naming the episode, instead of leaving the consumer
 waiting for a result that never comes.
 
-This module knows nothing of the augmentation (the pipeline passes it the
+This module knows nothing of the augmentation (:mod:`.augment.run` passes it the
 function), so the two do not import each other.
 """
 

@@ -1,8 +1,8 @@
 """The augment report (``report.json``) as typed models, defined once.
 
-The pipeline builds an :class:`AugmentReport`, validation in the simulator and the merge of a job's
-parts rewrite it, and the dock map, the episode viewer, the worker and the service read it, each
-through these models. On disk and across processes a report travels as its JSON form,
+The augmentation (:mod:`.augment`) builds an :class:`AugmentReport`, validation in the simulator and
+the merge of a job's parts rewrite it, and the dock map, the episode viewer, the worker and the
+service read it, each through these models. On disk and across processes a report travels as its JSON form,
 :meth:`AugmentReport.to_json`: a field that was never set (an episode's ``placement`` when objects
 stay, ``warnings``, ``simulation`` before validation) is left out rather than written as null.
 

@@ -14,6 +14,7 @@ per episode and the speed-up; the two modes' success tables must match.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 
@@ -21,7 +22,7 @@ import torch
 from dockanywhere.core.policies.dp3.configuration import CPU_OVERRIDES
 from dockanywhere.core.sim.dp3_policy import DP3SimPolicy, dp3_factory, untrained_dp3
 from dockanywhere.core.sim.envs import NOMINAL_DOCK, camera_params, make_env, task_spec
-from dockanywhere.core.sim.evaluate import CAPTURE_EVERY, CAPTURE_READ, evaluate
+from dockanywhere.core.sim.evaluate import CAPTURE_EVERY, CAPTURE_READ, EvalPlan, ObsSpec, evaluate
 from dockanywhere.core.sim.observe import contract_attrs
 
 MODES = (CAPTURE_EVERY, CAPTURE_READ)
@@ -66,22 +67,23 @@ def main() -> None:
             overrides = {} if args.full_size else CPU_OVERRIDES
             factory, points = untrained_factory(attrs, args.preset, args.model_points, overrides), args.points
         captures = count_captures(env)
-        kw = dict(attrs=attrs, num_points=points, env=env, max_steps=args.max_steps)
-        evaluate(factory, args.task, [NOMINAL_DOCK], 1, 999, **{**kw, "max_steps": 16})  # warm-up
+        obs = ObsSpec(attrs, num_points=points)
+        evaluate(factory, EvalPlan.at_docks(args.task, [NOMINAL_DOCK], 1, 999, max_steps=16), obs, env=env)  # warm-up
         secs: dict[str, list[float]] = {m: [] for m in MODES}
         caps: dict[str, list[int]] = {m: [] for m in MODES}
         tables: dict[str, list] = {m: [] for m in MODES}
         for seed in range(args.episodes):
+            plan = EvalPlan.at_docks(args.task, [NOMINAL_DOCK], 1, seed, max_steps=args.max_steps)
             for mode in MODES:
                 captures[0] = 0
                 t0 = time.perf_counter()
-                table = evaluate(factory, args.task, [NOMINAL_DOCK], 1, seed, capture=mode, **kw)
+                table = evaluate(factory, plan, dataclasses.replace(obs, capture=mode), env=env)
                 secs[mode].append(time.perf_counter() - t0)
                 caps[mode].append(captures[0])
-                tables[mode].append(table["docks"])
+                tables[mode].append(table.docks)
     finally:
         env.close()
-    steps = [d[0]["steps"][0] for d in tables[CAPTURE_READ]]
+    steps = [d[0].steps[0] for d in tables[CAPTURE_READ]]
     print(f"{args.task}, {args.episodes} episodes of {steps} steps, {torch.get_num_threads()} torch threads")
     for mode in MODES:
         med = statistics.median(secs[mode])

@@ -15,10 +15,10 @@ import dataclasses
 import json
 
 import numpy as np
+from dockanywhere.core.augment import AugmentConfig
 from dockanywhere.core.bench import run_bench
 from dockanywhere.core.dataset import open_dataset
 from dockanywhere.core.docks.placements import PlacementSpec, parse_placement
-from dockanywhere.core.pipeline import AugmentConfig
 from dockanywhere.core.synthesis.actions import ActionConfig
 
 DOCKS = ((-0.58, 0.06, 0.12), (-0.64, -0.05, -0.1), (-0.6, 0.1, 0.2), (-0.56, -0.08, -0.15))

@@ -13,8 +13,8 @@ import argparse
 import time
 
 import numpy as np
+from dockanywhere.core.augment import robot_config_from_attrs
 from dockanywhere.core.dataset import open_dataset
-from dockanywhere.core.pipeline import robot_config_from_attrs
 from dockanywhere.core.robot.model import RobotModel
 from dockanywhere.core.synthesis.robot_points import render_robot_points, surface_samples
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.sim.dp3_policy import dp3_factory
-from dockanywhere.core.sim.evaluate import evaluate
+from dockanywhere.core.sim.evaluate import EvalPlan, ObsSpec, evaluate
 
 
 def main() -> None:
@@ -37,6 +37,7 @@ def main() -> None:
         raise SystemExit(f"seeds {sorted(used & set(seeds))} were used by the experiment: pick another --first-seed")
     unseen = [tuple(d) for d in p["unseen_docks"]]
     cases = {d: seeds[i :: len(unseen)] for i, d in enumerate(unseen) if seeds[i :: len(unseen)]}
+    plan = EvalPlan.from_cases(p["task"], cases, success=p["success"])
     out = {"task": p["task"], "success": p["success"], "seeds": seeds, "unseen_docks": p["unseen_docks"], "arms": {}}
     for arm in a.arms.split(","):
         folders = [Path(r) / arm.replace("+", "_") for r in a.runs]
@@ -44,7 +45,7 @@ def main() -> None:
         if run is None:
             raise SystemExit(f"no run of arm {arm!r} under {', '.join(a.runs)}")
         factory, attrs, n = dp3_factory(run, device="cpu")
-        t = evaluate(factory, p["task"], [], 0, 0, attrs=attrs, num_points=n, cases=cases, success=p["success"])
+        t = evaluate(factory, plan, ObsSpec(attrs, num_points=n)).model_dump(mode="json")
         out["arms"][arm] = {
             "overall": t["overall"],
             "per_dock": [{k: r[k] for k in ("dock", "success", "episodes")} for r in t["docks"]],

@@ -1,4 +1,5 @@
-"""The ``dockanywhere`` entry point: the core's commands plus ``serve`` and ``submit``.
+"""The service's commands of ``dockanywhere`` (``serve``, ``submit``, ...), added to the core's CLI through
+the ``dockanywhere.commands`` entry point.
 
 Nothing heavy is imported until a command runs, so ``--help`` works anywhere.
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import functools
 import os
 import signal
 import sys
@@ -19,8 +21,13 @@ from .vocabulary import JobState
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def _register(sub) -> dict:
+def register(sub) -> dict:
+    """``serve``, ``submit``, ``submit-train``, ``submit-evaluate`` and ``jobs`` (the ``dockanywhere.commands``
+    entry point of this package)."""
     from dockanywhere.core.cli import _add_augment_args
+    from dockanywhere.core.request.evaluate import EvaluateRequest
+    from dockanywhere.core.request.flags import add_model_flags
+    from dockanywhere.core.request.train import TrainRequest
 
     p = sub.add_parser("serve", help="run the HTTP API (and, with no Redis configured, a worker beside it)")
     p.add_argument("--host", default="127.0.0.1")
@@ -39,7 +46,7 @@ def _register(sub) -> dict:
     p.add_argument("source", help="source dataset (zarr directory or zip)")
     _server_args(p)
     p.add_argument("--describe", metavar="SPEC.yaml")
-    _add_augment_args(p)
+    _add_augment_args(p, export=True)
     _hide_workers(p)
     p.add_argument("--out", help="with --wait: unpack the augmented dataset here")
     p = sub.add_parser("submit-train", help="train DP3 on a server, on an uploaded dataset or an augment job's output")
@@ -47,11 +54,7 @@ def _register(sub) -> dict:
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--dataset", metavar="DATASET_ID", help="an uploaded dataset")
     source.add_argument("--augment-job", metavar="JOB_ID", help="a succeeded augment job's output")
-    p.add_argument("--preset", choices=["simple_dp3", "dp3"])
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--num-points", type=int)
-    p.add_argument("--seed", type=int)
+    p.set_defaults(request_flags=add_model_flags(p, TrainRequest))
     p = sub.add_parser("submit-evaluate", help="evaluate a train job's checkpoint in ManiSkill on a server")
     _server_args(p)
     p.add_argument("train_job", help="a succeeded train job's id")
@@ -62,9 +65,7 @@ def _register(sub) -> dict:
         metavar="X,Y,YAW",
         help="a world base pose (m, m, rad); repeat for several docks",
     )
-    p.add_argument("--task")
-    p.add_argument("--episodes", type=int, help="seeded scenes per dock")
-    p.add_argument("--seed", type=int)
+    p.set_defaults(request_flags=add_model_flags(p, EvaluateRequest, exclude=("docks",)))
     p = sub.add_parser("jobs", help="list your jobs on a server")
     _server_args(p, wait=False)
     p.add_argument("--state", choices=[str(s) for s in JobState])
@@ -121,14 +122,16 @@ def embedded_worker_env(environ: Mapping[str, str], ready: Path) -> dict[str, st
     return env | {"DOCKANYWHERE_WORKER_READY_FILE": str(ready), "DOCKANYWHERE_WORKER_PARENT_PID": str(os.getpid())}
 
 
-def _embedded_worker_setup() -> None:
-    """In the forked child, before exec: the worker ends with ``serve`` and runs on idle CPU only.
+def _embedded_worker_setup(idle: bool = True) -> None:
+    """In the forked child, before exec: the worker ends with ``serve`` and, if ``idle``, runs on idle
+    CPU only.
 
     Its own process group, so that ending it after ``serve`` died takes its pool processes and nothing else.
     """
     os.setsid()
     _die_with_parent()
-    _background_priority()
+    if idle:
+        _background_priority()
 
 
 def _die_with_parent() -> None:
@@ -179,7 +182,7 @@ def cmd_serve(args) -> int:
         supervisor = WorkerSupervisor(
             worker_command(args.concurrency),
             env=embedded_worker_env(os.environ, ready),
-            preexec_fn=_embedded_worker_setup,
+            preexec_fn=functools.partial(_embedded_worker_setup, settings.embedded_worker_priority == "idle"),
             # also when the worker died without its shutdown signal: a stale file would say "ready"
             on_exit=lambda: ready.unlink(missing_ok=True),
         ).start()
@@ -266,25 +269,17 @@ def _remote(args, queue) -> int:
 
 
 def cmd_submit_train(args) -> int:
-    return _remote(
-        args,
-        lambda c: c.train(
-            args.dataset,
-            args.augment_job,
-            preset=args.preset,
-            epochs=args.epochs,
-            batch_size=args.batch_size,
-            num_points=args.num_points,
-            seed=args.seed,
-        ),
-    )
+    from dockanywhere.core.request.flags import values_from_args
+
+    settings = values_from_args(args, args.request_flags)
+    return _remote(args, lambda c: c.train(args.dataset, args.augment_job, **settings))
 
 
 def cmd_submit_evaluate(args) -> int:
+    from dockanywhere.core.request.flags import values_from_args
+
     docks = _docks(args.dock)
-    return _remote(
-        args, lambda c: c.evaluate(args.train_job, docks, task=args.task, episodes=args.episodes, seed=args.seed)
-    )
+    return _remote(args, lambda c: c.evaluate(args.train_job, docks, **values_from_args(args, args.request_flags)))
 
 
 def cmd_jobs(args) -> int:
@@ -311,13 +306,7 @@ def _submit(args) -> int:
         raise ValueError("--workers: not for submit (the server's workers augment; see DOCKANYWHERE_* settings)")
     if args.out and not args.wait:
         raise ValueError("--out needs --wait")
-    request = augment_request(args)
-    if "docks" in request:
-        request["docks"] = _docks(request["docks"])
-    if isinstance(request.get("placements"), list):  # the API takes {name: [dx, dy, dyaw]} objects
-        from dockanywhere.core.docks.placements import parse_placement
-
-        request["placements"] = [{n: list(d) for n, d in parse_placement(t).items()} for t in request["placements"]]
+    request = augment_request(args).request_json()
     with Client(args.server, args.token) as c:
         ds = c.upload_dataset(args.source, args.describe)
         job = c.augment(ds["id"], **request)
@@ -332,15 +321,7 @@ def _submit(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    from dockanywhere.core.cli import main as core_main
+if __name__ == "__main__":  # python -m dockanywhere.service.cli: the same command as `dockanywhere`
+    from dockanywhere.core.cli import main
 
-    try:
-        return core_main(argv, extensions=(_register,))
-    except argparse.ArgumentError as e:
-        print(f"dockanywhere: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
     sys.exit(main())

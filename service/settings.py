@@ -11,7 +11,7 @@ import json
 import re
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 from urllib.parse import urlsplit
 
 from pydantic import Field, ValidationError, field_validator, model_validator
@@ -126,6 +126,12 @@ class Settings(BaseSettings):
     # When `serve` dies (even by SIGKILL), the worker it started gets this long to finish its task, then
     # it is killed; the task's step goes stale and is sent again, as after any worker death.
     embedded_worker_grace_s: float = Field(default=10.0, ge=0)
+    embedded_worker_priority: Literal["idle", "normal"] = Field(
+        default="idle",
+        description="CPU priority of the worker `serve` starts: `idle` (SCHED_IDLE) runs it on spare CPU "
+        "only, so that its planning never slows the API's answers; `normal` lets it compete, for a machine "
+        "kept busy by other work, where an idle worker would wait for good",
+    )
 
     @field_validator("api_tokens", mode="before")
     @classmethod

@@ -8,10 +8,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from fixtures.paths import sample, spec
 
-ROOT = Path(__file__).resolve().parents[1]
-DEMOGEN = ROOT / "data" / "demogen"  # the real samples the project ships
-DEMOGEN_SPECS = ROOT / "tests" / "data" / "demogen"  # their describe files
+# the suite's shared fixtures, visible in every test folder, and how its tests spread over xdist workers
+pytest_plugins = ["fixtures.sim", "fixtures.scheduling"]
 
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 CHROME_FLAGS = (
@@ -86,11 +86,11 @@ def demogen_augmented(tmp_path_factory) -> Callable[[str], DemogenAugmented]:
     def get(name: str) -> DemogenAugmented:
         if name not in done:
             tmp = tmp_path_factory.mktemp(f"{name}-augmented")
-            src, spec = DEMOGEN / f"{name}.zarr", DEMOGEN_SPECS / f"{name}.yaml"
+            src, describe = sample(name), spec(name)
             out, rep = tmp / "out.zarr", tmp / "r.json"
             args = ["augment", str(src), "--docks", "4", "--seed", "0", "--out", str(out), "--report", str(rep)]
-            assert main([*args, "--describe", str(spec), "--no-progress"]) == 0
-            done[name] = DemogenAugmented(name, src, spec, out, rep)
+            assert main([*args, "--describe", str(describe), "--no-progress"]) == 0
+            done[name] = DemogenAugmented(name, src, describe, out, rep)
         return done[name]
 
     return get

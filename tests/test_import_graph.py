@@ -75,8 +75,8 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_graph_sees_the_imports():
     graph = _graph()
-    assert "dockanywhere.core.parallel" in graph["dockanywhere.core.pipeline"]
-    assert "dockanywhere.core.pipeline" in graph["dockanywhere.core.merge"]
+    assert "dockanywhere.core.parallel" in graph["dockanywhere.core.augment.run"]
+    assert "dockanywhere.core.errors" in graph["dockanywhere.core.merge"]
 
 
 def test_no_import_cycle():

@@ -30,6 +30,7 @@ def test_wheel_in_fresh_venv(tmp_path):
     py = env / "bin" / "python"
     # --no-deps: the point is the package layout and the entry point, not re-downloading pinocchio
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)], check=True)
+    _link_parser_dependencies(env)
     res = subprocess.run([str(env / "bin" / "dockanywhere"), "--help"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert "augment" in res.stdout and "inspect" in res.stdout
@@ -39,9 +40,30 @@ def test_wheel_in_fresh_venv(tmp_path):
     assert res.returncode != 0  # no generic top-level name claimed
 
 
+#: what building the parser needs: the request models' library (its flags are built from their fields)
+PARSER_DEPENDENCIES = ("pydantic", "pydantic_core", "typing_extensions", "annotated_types", "typing_inspection")
+
+
+def _link_parser_dependencies(env: Path) -> None:
+    """Make this interpreter's copies of :data:`PARSER_DEPENDENCIES` importable in ``env`` (a .pth file
+    naming a folder of links to them), instead of downloading them."""
+    import importlib.util
+
+    links = env / "parser-deps"
+    links.mkdir()
+    for name in PARSER_DEPENDENCIES:
+        spec = importlib.util.find_spec(name)
+        assert spec is not None and spec.origin, name
+        origin = Path(spec.origin)
+        target = origin.parent if origin.name == "__init__.py" else origin
+        (links / target.name).symlink_to(target)
+    site = next((env / "lib").glob("python3*/site-packages"))
+    (site / "parser-deps.pth").write_text(f"{links}\n")
+
+
 def _every_help(exe: Path, path: list[str]) -> list[str]:
-    """Run ``--help`` of the command ``path`` and of every subcommand under it (a venv without the
-    dependencies: building the parser must import nothing heavy); the command paths seen."""
+    """Run ``--help`` of the command ``path`` and of every subcommand under it (a venv with none of the
+    dependencies but the parser's: building the parser must import nothing heavy); the command paths seen."""
     res = subprocess.run([str(exe), *path, "--help"], capture_output=True, text=True)
     assert res.returncode == 0, (path, res.stderr[-2000:])
     usage = res.stdout.split("\n\n", 1)[0]

@@ -20,7 +20,7 @@ from typing import Any
 
 from celery.exceptions import SoftTimeLimitExceeded
 from dockanywhere.core.dataset import DatasetError
-from dockanywhere.core.pipeline import AugmentError
+from dockanywhere.core.errors import AugmentError
 from dockanywhere.service import keys
 from dockanywhere.service.queue import (
     ROUTES,

@@ -381,6 +381,79 @@ def _read_attrs(g: zarr.Group, max_attribute_bytes: int) -> dict[str, Any] | Non
     return value
 
 
+def _contract_arrays(g: zarr.Group, state_key: str) -> dict[str, zarr.Array]:
+    """The contract's arrays the group holds, by contract key (``state`` read from ``state_key``),
+    each of the dtype it needs; DatasetError names a required one that is missing."""
+    arrays: dict[str, zarr.Array] = {}
+    for key, (required, dtype) in _ARRAYS.items():
+        arr = _get_array(g, state_key if key == KEY_STATE else key, required)
+        if arr is not None:
+            _check_dtype(key, arr, dtype)
+            arrays[key] = arr
+    return arrays
+
+
+def _check_shapes(arrays: Mapping[str, zarr.Array]) -> int:
+    """Check that the arrays' shapes agree; returns ``T``, the frames. Also checks that the object
+    transforms are finite (read whole: one row per episode)."""
+    pc, ends = arrays[KEY_POINT_CLOUD], arrays[KEY_EPISODE_ENDS]
+    if pc.ndim != 3 or pc.shape[2] not in (3, 6):
+        raise DatasetError(f"{KEY_POINT_CLOUD}: shape {pc.shape}, need (T, N, 3) or (T, N, 6)")
+    T, N = int(pc.shape[0]), int(pc.shape[1])
+    if T == 0 or N == 0:
+        raise DatasetError(f"{KEY_POINT_CLOUD}: shape {pc.shape} is empty")
+    for key in (KEY_STATE, KEY_ACTION, KEY_JOINT_POS):
+        if key in arrays and (arrays[key].ndim != 2 or arrays[key].shape[0] != T):
+            raise DatasetError(f"{key}: shape {arrays[key].shape}, need ({T}, D) to match {KEY_POINT_CLOUD}")
+    if KEY_POINT_LABEL in arrays and arrays[KEY_POINT_LABEL].shape != (T, N):
+        raise DatasetError(f"{KEY_POINT_LABEL}: shape {arrays[KEY_POINT_LABEL].shape}, need ({T}, {N})")
+    if ends.ndim != 1 or ends.shape[0] == 0:
+        raise DatasetError(f"{KEY_EPISODE_ENDS}: shape {ends.shape}, need (E,) with E >= 1")
+    E = int(ends.shape[0])
+    if KEY_BASE_POSE in arrays and arrays[KEY_BASE_POSE].shape != (E, 3):
+        raise DatasetError(f"{KEY_BASE_POSE}: shape {arrays[KEY_BASE_POSE].shape}, need ({E}, 3)")
+    for key in (KEY_ENV_SEED, KEY_SOURCE_EPISODE):
+        if key in arrays and arrays[key].shape != (E,):
+            raise DatasetError(f"{key}: shape {arrays[key].shape}, need ({E},)")
+    if KEY_OBJECT_TRANSFORM in arrays:
+        shp = arrays[KEY_OBJECT_TRANSFORM].shape
+        if len(shp) != 4 or shp[0] != E or shp[2:] != (4, 4):
+            raise DatasetError(f"{KEY_OBJECT_TRANSFORM}: shape {shp}, need ({E}, K, 4, 4)")
+        _first_nonfinite(KEY_OBJECT_TRANSFORM, _read_rows(KEY_OBJECT_TRANSFORM, arrays[KEY_OBJECT_TRANSFORM], 0, E), 0)
+    return T
+
+
+def _check_episodes(arrays: Mapping[str, zarr.Array], audit: GroupAudit, T: int) -> None:
+    """Check that the required arrays' chunks are all there, that ``episode_ends`` cut the ``T`` frames
+    into non-empty episodes, and that the docks are finite."""
+    for key in (KEY_POINT_CLOUD, KEY_STATE, KEY_ACTION, KEY_EPISODE_ENDS):
+        _check_chunks_present(key, arrays[key], _present(audit, arrays[key]))
+    E = int(arrays[KEY_EPISODE_ENDS].shape[0])
+    ends = _read_rows(KEY_EPISODE_ENDS, arrays[KEY_EPISODE_ENDS], 0, E).astype(np.int64)
+    if ends[0] <= 0:
+        raise DatasetError(f"{KEY_EPISODE_ENDS}: first end {ends[0]} must be > 0")
+    steps = np.diff(ends)
+    if np.any(steps <= 0):
+        raise DatasetError(f"{KEY_EPISODE_ENDS}: not strictly increasing at index {int(np.argmax(steps <= 0)) + 1}")
+    if ends[-1] != T:
+        raise DatasetError(f"{KEY_EPISODE_ENDS}: last end {ends[-1]} != T = {T} frames")
+    if KEY_BASE_POSE in arrays:
+        _first_nonfinite(KEY_BASE_POSE, _read_rows(KEY_BASE_POSE, arrays[KEY_BASE_POSE], 0, E), 0)
+
+
+def _check_frames(arrays: Mapping[str, zarr.Array], T: int) -> None:
+    """Read every per-frame array chunk by chunk: each must decode, and the float ones be finite."""
+    for key in _FINITE_KEYS + (KEY_POINT_LABEL,):
+        if key not in arrays:
+            continue
+        arr = arrays[key]
+        step = int(arr.chunks[0])
+        for start in range(0, T, step):
+            block = _read_rows(key, arr, start, min(start + step, T))
+            if key != KEY_POINT_LABEL:
+                _first_nonfinite(key, block, start)
+
+
 def open_dataset(
     path: str | os.PathLike[str],
     description: Description | Mapping[str, Any] | str | Path | None = None,
@@ -408,68 +481,17 @@ def open_dataset(
         max_attribute_bytes=max_attribute_bytes,
     )
     g = _open_group(p)
-    arrays: dict[str, zarr.Array] = {}
     state_key = _stored_state_key(g)
-    for key, (required, dtype) in _ARRAYS.items():
-        arr = _get_array(g, state_key if key == KEY_STATE else key, required)
-        if arr is not None:
-            _check_dtype(key, arr, dtype)
-            arrays[key] = arr
-
-    pc, st, ac, ends_arr = (arrays[k] for k in (KEY_POINT_CLOUD, KEY_STATE, KEY_ACTION, KEY_EPISODE_ENDS))
-    if pc.ndim != 3 or pc.shape[2] not in (3, 6):
-        raise DatasetError(f"{KEY_POINT_CLOUD}: shape {pc.shape}, need (T, N, 3) or (T, N, 6)")
-    T, N = int(pc.shape[0]), int(pc.shape[1])
-    if T == 0 or N == 0:
-        raise DatasetError(f"{KEY_POINT_CLOUD}: shape {pc.shape} is empty")
-    for key in (KEY_STATE, KEY_ACTION, KEY_JOINT_POS):
-        if key in arrays and (arrays[key].ndim != 2 or arrays[key].shape[0] != T):
-            raise DatasetError(f"{key}: shape {arrays[key].shape}, need ({T}, D) to match {KEY_POINT_CLOUD}")
-    if KEY_POINT_LABEL in arrays and arrays[KEY_POINT_LABEL].shape != (T, N):
-        raise DatasetError(f"{KEY_POINT_LABEL}: shape {arrays[KEY_POINT_LABEL].shape}, need ({T}, {N})")
-    if ends_arr.ndim != 1 or ends_arr.shape[0] == 0:
-        raise DatasetError(f"{KEY_EPISODE_ENDS}: shape {ends_arr.shape}, need (E,) with E >= 1")
-    E = int(ends_arr.shape[0])
-    if KEY_BASE_POSE in arrays and arrays[KEY_BASE_POSE].shape != (E, 3):
-        raise DatasetError(f"{KEY_BASE_POSE}: shape {arrays[KEY_BASE_POSE].shape}, need ({E}, 3)")
-    for key in (KEY_ENV_SEED, KEY_SOURCE_EPISODE):
-        if key in arrays and arrays[key].shape != (E,):
-            raise DatasetError(f"{key}: shape {arrays[key].shape}, need ({E},)")
-    if KEY_OBJECT_TRANSFORM in arrays:
-        shp = arrays[KEY_OBJECT_TRANSFORM].shape
-        if len(shp) != 4 or shp[0] != E or shp[2:] != (4, 4):
-            raise DatasetError(f"{KEY_OBJECT_TRANSFORM}: shape {shp}, need ({E}, K, 4, 4)")
-        _first_nonfinite(KEY_OBJECT_TRANSFORM, _read_rows(KEY_OBJECT_TRANSFORM, arrays[KEY_OBJECT_TRANSFORM], 0, E), 0)
-
-    for key in (KEY_POINT_CLOUD, KEY_STATE, KEY_ACTION, KEY_EPISODE_ENDS):
-        _check_chunks_present(key, arrays[key], _present(audit, arrays[key]))
-    ends = _read_rows(KEY_EPISODE_ENDS, ends_arr, 0, E).astype(np.int64)
-    if ends[0] <= 0:
-        raise DatasetError(f"{KEY_EPISODE_ENDS}: first end {ends[0]} must be > 0")
-    steps = np.diff(ends)
-    if np.any(steps <= 0):
-        raise DatasetError(f"{KEY_EPISODE_ENDS}: not strictly increasing at index {int(np.argmax(steps <= 0)) + 1}")
-    if ends[-1] != T:
-        raise DatasetError(f"{KEY_EPISODE_ENDS}: last end {ends[-1]} != T = {T} frames")
-    if KEY_BASE_POSE in arrays:
-        _first_nonfinite(KEY_BASE_POSE, _read_rows(KEY_BASE_POSE, arrays[KEY_BASE_POSE], 0, E), 0)
-
+    arrays = _contract_arrays(g, state_key)
+    T = _check_shapes(arrays)
+    _check_episodes(arrays, audit, T)
     desc, described = _resolve_description(g, p, description, max_attribute_bytes)
     if state_key != KEY_STATE:
         desc = dataclasses.replace(desc, attrs=desc.attrs.replace(state_key=state_key))
     with key_prefix(f"{ATTR_NAME if not described else 'describe'}: "):
-        desc.attrs.state.validate_width(int(st.shape[1]), desc.attrs.rotation, KEY_STATE)
-        desc.attrs.action.validate_width(int(ac.shape[1]), desc.attrs.rotation, KEY_ACTION)
-
-    for key in _FINITE_KEYS + (KEY_POINT_LABEL,):
-        if key not in arrays:
-            continue
-        arr = arrays[key]
-        step = int(arr.chunks[0])
-        for start in range(0, T, step):
-            block = _read_rows(key, arr, start, min(start + step, T))
-            if key != KEY_POINT_LABEL:
-                _first_nonfinite(key, block, start)
+        desc.attrs.state.validate_width(int(arrays[KEY_STATE].shape[1]), desc.attrs.rotation, KEY_STATE)
+        desc.attrs.action.validate_width(int(arrays[KEY_ACTION].shape[1]), desc.attrs.rotation, KEY_ACTION)
+    _check_frames(arrays, T)
     return SourceDataset(p, g, arrays, desc, described)
 
 

@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 import zarr
-from numcodecs import Blosc
+from numcodecs import Blosc, blosc
 
+from ..vocabulary import COMPRESSION_LEVEL
 from .contract import (
     ATTR_NAME,
     KEY_ACTION,
@@ -39,9 +40,23 @@ from .contract import (
     DatasetError,
 )
 
-# Level 1: six times faster to encode than level 3 for ~6% more bytes on point clouds
-# (measured on flower: 4.9 vs 30 ms per 100 frames, ratio 1.47 vs 1.57).
-COMPRESSOR = Blosc(cname="zstd", clevel=1, shuffle=Blosc.SHUFFLE)
+# Blosc's own threads compress one chunk to different bytes from run to run (numcodecs uses them when
+# called from the main thread, where a dataset's last chunk is written): the same episodes written twice
+# must give the same files, so every chunk is compressed on the calling thread alone.
+blosc.use_threads = False
+
+
+def compressor(level: int = COMPRESSION_LEVEL) -> Blosc:
+    """The contract's Blosc zstd with byte shuffle at ``level`` (0: stored uncompressed, 9: smallest)."""
+    if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level <= 9:
+        raise DatasetError(f"compression_level: need an integer in 0..9, got {level!r}")
+    return Blosc(cname="zstd", clevel=level, shuffle=Blosc.SHUFFLE)
+
+
+def compression_level_of(path: str | os.PathLike[str]) -> int:
+    """The Blosc level of a dataset's point clouds (what a rewrite of it keeps), else the default."""
+    codec = zarr.open_group(str(path), mode="r")["data/point_cloud"].compressor
+    return int(getattr(codec, "clevel", COMPRESSION_LEVEL))
 
 
 def _float(key: str, x: Any, ndim: int) -> np.ndarray:
@@ -76,7 +91,13 @@ class DatasetWriter:
     """
 
     def __init__(
-        self, path: str | os.PathLike[str], attrs: DatasetAttrs, *, overwrite: bool = False, chunk_frames: int = 100
+        self,
+        path: str | os.PathLike[str],
+        attrs: DatasetAttrs,
+        *,
+        overwrite: bool = False,
+        chunk_frames: int = 100,
+        compression_level: int = COMPRESSION_LEVEL,
     ):
         if not isinstance(attrs, DatasetAttrs):
             raise DatasetError("attrs: need a DatasetAttrs")
@@ -88,6 +109,7 @@ class DatasetWriter:
         self.attrs = attrs
         self.overwrite = overwrite
         self.chunk_frames = chunk_frames
+        self.compressor = compressor(compression_level)
         self._check_target()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.parent / f".{self.path.name}.partial-{uuid.uuid4().hex}"
@@ -137,7 +159,7 @@ class DatasetWriter:
             shape=(0, *row_shape),
             chunks=(self.chunk_frames, *row_shape),
             dtype=dtype,
-            compressor=COMPRESSOR,
+            compressor=self.compressor,
             write_empty_chunks=True,
         )
         self._pending[key] = []
@@ -255,7 +277,7 @@ class DatasetWriter:
                 meta[KEY_OBJECT_TRANSFORM] = np.stack([eye if m is None else m for m in self._objT])
             for key, arr in meta.items():
                 self._group.create_dataset(
-                    key, data=arr, chunks=(E,) + arr.shape[1:], compressor=COMPRESSOR, dtype=arr.dtype
+                    key, data=arr, chunks=(E,) + arr.shape[1:], compressor=self.compressor, dtype=arr.dtype
                 )
             self._group.attrs[ATTR_NAME] = self.attrs.to_dict()
             self._publish()

@@ -1,6 +1,6 @@
 """The visibility check of one synthesized episode: each skill's target object, one frame before the
 skill, as the fixed camera sees it past the robot at the source dock and at the new one
-(:func:`.feasibility.check_visibility`)."""
+(:func:`.feasibility.check_visibility`), or why it is not made."""
 
 from __future__ import annotations
 
@@ -12,12 +12,29 @@ from ..synthesis.observations import SyntheticEpisode
 from ..vocabulary import SegmentKind
 from .feasibility import VisibilityConfig, check_visibility
 
+#: the visibility check of a source without a camera attribute
+NO_CAMERA = "skipped: the source has no camera attribute"
+#: the visibility check of a source whose own dock it refused (its calibration relaxed it)
+RELAXED = "relaxed: the check refused the source at its own dock"
+
 
 def episode_visibility(
-    camera, episode, parsed: ParsedEpisode, syn: SyntheticEpisode, gen: GeneratedActions, cfg: VisibilityConfig
+    camera,
+    episode,
+    parsed: ParsedEpisode,
+    syn: SyntheticEpisode,
+    gen: GeneratedActions,
+    cfg: VisibilityConfig,
+    *,
+    relaxed: bool = False,
 ) -> dict | str:
     """``{"source": f, "new": f}`` for the output ``syn`` of ``gen`` from the source ``episode``, or why it
-    was skipped; raises ``Infeasible`` (visibility). Renders the robot of the frames it needs only."""
+    was skipped (``camera`` None: the source has none; ``relaxed``: the source's calibration relaxed the
+    check); raises ``Infeasible`` (visibility). Renders the robot of the frames it needs only."""
+    if camera is None:
+        return NO_CAMERA
+    if relaxed:
+        return RELAXED
     objs, masks = parsed.objects, parsed.masks
     syn.render(max(seg["output"][0] - 1, 0) for seg in gen.segments if seg["kind"] == "skill")
     targets, src_occ, new_occ = [], [], []

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_json_atomic
+from ..report import AugmentReport
 from .protocol import (
     ARMS,
     NEAREST_KEYS,
@@ -124,8 +125,8 @@ def _scenes(exp: DockingExperiment, rec: dict, env) -> list[Scene]:
 
 def _arm_config(exp: DockingExperiment, arm: str, plan: DockPlan):
     """The augmentation an arm's data come from (None for ``dp3``)."""
+    from dockanywhere.core.augment import AugmentConfig
     from dockanywhere.core.docks.placements import PlacementSpec
-    from dockanywhere.core.pipeline import AugmentConfig
     from dockanywhere.core.synthesis.actions import ActionConfig
 
     if arm == "dp3":
@@ -151,9 +152,8 @@ def _arm_config(exp: DockingExperiment, arm: str, plan: DockPlan):
 def _arm_data(exp: DockingExperiment, arm: str, source: Path, plan: DockPlan, out: Path, progress: bool) -> dict:
     """Build (or reuse) ``out/data/<arm>.zarr``, the source demos plus the arm's simulator-validated
     augmentation; returns its summary (episodes, frames, what the augmentation asked and kept)."""
+    from dockanywhere.core.augment import augment_validated
     from dockanywhere.core.dataset import open_dataset
-    from dockanywhere.core.pipeline import augment
-    from dockanywhere.core.sim.validate import keep_successes
 
     cfg = _arm_config(exp, arm, plan)
     data = out / "data" / f"{arm}.zarr"
@@ -170,21 +170,13 @@ def _arm_data(exp: DockingExperiment, arm: str, source: Path, plan: DockPlan, ou
         f.unlink()
     kept, aug = None, None
     if cfg is not None:
-        raw = out / "data" / f"{arm}_raw.zarr"
-        report = augment(open_dataset(source), raw, cfg, overwrite=True, progress=progress, allow_empty=True)
-        if report["output"] is not None:
-            report = keep_successes(
-                raw,
-                report,
-                exp.task,
-                data.with_name(f"{arm}_kept.zarr"),
-                progress=progress,
-                allow_empty=True,
-                overwrite=True,
-            )
-        kept = None if report["output"] is None else Path(report["output"])
+        kept_path = data.with_name(f"{arm}_kept.zarr")
+        report = augment_validated(
+            open_dataset(source), kept_path, cfg, exp.task, overwrite=True, progress=progress, allow_empty=True
+        )
+        kept = None if report.output is None else Path(report.output)
         n_src = open_dataset(source).num_episodes
-        aug = {"requested": n_src * len(cfg.docks) * cfg.placements.per_dock, **_augment_summary(report)}
+        aug = {"requested": n_src * cfg.outputs_per_episode, **_augment_summary(report)}
     episodes = _combine(source, kept, data)
     summary = {"episodes": episodes, "frames": open_dataset(data).num_frames, "augment": aug}
     _store(out / "data" / f"{arm}.json", key, summary)
@@ -260,7 +252,7 @@ def _eval_model(
     """One row per (eval dock, scene) episode of one model (reused from ``out/evals`` when the
     protocol and the model are the same); every dock plays every scene, in :func:`_scenes`' order."""
     from dockanywhere.core.sim.dp3_policy import dp3_factory
-    from dockanywhere.core.sim.evaluate import evaluate
+    from dockanywhere.core.sim.evaluate import EvalPlan, ObsSpec, evaluate
     from tqdm import tqdm
 
     arm, ts = model["arm"], model["train_seed"]
@@ -276,24 +268,16 @@ def _eval_model(
     with tqdm(total=len(docks) * len(scenes), unit="ep", desc=f"eval {arm} seed {ts}", disable=not progress) as bar:
         table = evaluate(
             factory,
-            exp.task,
-            [],
-            0,
-            0,
-            attrs=attrs,
-            num_points=n,
-            cases=cases,
-            case_objects=objects,
-            success=exp.success,
-            max_steps=exp.eval_max_steps,
+            EvalPlan.from_cases(exp.task, cases, objects, max_steps=exp.eval_max_steps, success=exp.success),
+            ObsSpec(attrs, num_points=n),
             on_episode=functools.partial(_advance, bar),
             env=env,
         )
     near = nearest_distances(np.array(docks), plan.trained)
     rows = []
-    for i, ((dock, cond), got) in enumerate(zip(plan.eval, table["docks"], strict=True)):
-        assert np.allclose(got["dock"], dock)  # evaluate keeps the plan's order
-        for scene, ok, steps in zip(scenes, got["per_episode"], got["steps"], strict=True):
+    for i, ((dock, cond), got) in enumerate(zip(plan.eval, table.docks, strict=True)):
+        assert np.allclose(got.dock, dock)  # evaluate keeps the plan's order
+        for scene, ok, steps in zip(scenes, got.per_episode, got.steps, strict=True):
             rows.append(
                 {
                     "task": exp.task,
@@ -365,8 +349,9 @@ def _advance(bar, done: int, total: int) -> None:
     bar.update(done - bar.n)
 
 
-def _augment_summary(report: dict) -> dict:
+def _augment_summary(report: AugmentReport) -> dict:
     refused: dict[str, int] = {}
-    for r in report["rejected"]:
-        refused[r["reason"]] = refused.get(r["reason"], 0) + 1
-    return {"kept": len(report["episodes"]), "refused": refused, "simulation": report.get("simulation")}
+    for r in report.rejected:
+        refused[r.reason.value] = refused.get(r.reason.value, 0) + 1
+    simulation = None if report.simulation is None else report.simulation.to_json()
+    return {"kept": len(report.episodes), "refused": refused, "simulation": simulation}

@@ -29,6 +29,9 @@ _EXPORTS = {
     "ScriptedPolicy": "evaluate",
     "ReplayPolicy": "evaluate",
     "evaluate": "evaluate",
+    "EvalPlan": "evaluate",
+    "ObsSpec": "evaluate",
+    "EvalReport": "evaluate",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -28,8 +28,8 @@ def _ints(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add the ``sim`` command (with ``record``, ``replay``, ``eval``) to a subparsers object."""
+def register(subparsers) -> dict:
+    """Add the ``sim`` command (with ``record``, ``replay``, ``eval``); returns its handler."""
     p = subparsers.add_parser("sim", help="ManiSkill: record expert demos, replay datasets, evaluate policies")
     sub = p.add_subparsers(dest="sim_command", required=True)
     r = sub.add_parser("record", help="record scripted-expert demonstrations at one dock")
@@ -93,7 +93,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--frame", type=int, help="output frame (default: the middle of its first skill)")
     r.add_argument("--out", required=True)
     p.set_defaults(command="sim")
-    return p
+    return {"sim": run}
 
 
 def _record(args) -> dict:
@@ -133,7 +133,10 @@ def _replay(args) -> dict:
 
 def _eval(args) -> dict:
     from .envs import NOMINAL_DOCK
-    from .evaluate import ReplayPolicy, ScriptedPolicy, dataset_case_objects, dataset_cases, evaluate
+    from .evaluate import EvalPlan, ObsSpec, ReplayPolicy, ScriptedPolicy, evaluate
+
+    def at_docks() -> EvalPlan:
+        return EvalPlan.at_docks(args.task, args.dock or [NOMINAL_DOCK], args.episodes, args.seed)
 
     policy = args.policy or ("dp3" if args.checkpoint else "scripted")
     if policy == "dp3":
@@ -142,41 +145,18 @@ def _eval(args) -> dict:
         from .dp3_policy import dp3_factory
 
         factory, attrs, n = dp3_factory(args.checkpoint, args.device)
-        return evaluate(
-            factory,
-            args.task,
-            args.dock or [NOMINAL_DOCK],
-            args.episodes,
-            args.seed,
-            attrs=attrs,
-            num_points=n,
-            report=args.report,
-        )
-    args.policy = policy
-
-    if args.policy == "scripted":
-        return evaluate(
-            ScriptedPolicy, args.task, args.dock or [NOMINAL_DOCK], args.episodes, args.seed, report=args.report
-        )
-    if not args.dataset:
+        table = evaluate(factory, at_docks(), ObsSpec(attrs, num_points=n), report=args.report)
+    elif policy == "scripted":
+        table = evaluate(ScriptedPolicy, at_docks(), report=args.report)
+    elif not args.dataset:
         raise ValueError("--policy replay needs --dataset")
-    from dockanywhere.core.dataset import open_dataset
+    else:
+        from dockanywhere.core.dataset import open_dataset
 
-    src = open_dataset(args.dataset)
-    cases = dataset_cases(src)
-    return evaluate(
-        ReplayPolicy.factory(src),
-        args.task,
-        list(cases),
-        0,
-        0,
-        cases=cases,
-        attrs=src.attrs,
-        num_points=src.num_points,
-        rgb=src.channels == 6,
-        report=args.report,
-        case_objects=dataset_case_objects(src),
-    )
+        src = open_dataset(args.dataset)
+        plan = EvalPlan.from_dataset(args.task, src)
+        table = evaluate(ReplayPolicy.factory(src), plan, ObsSpec.of_dataset(src), report=args.report)
+    return table.model_dump(mode="json")
 
 
 def _picture(args) -> dict:

@@ -24,12 +24,16 @@ just the last ``n_obs_steps`` of what it is given.
 A ``policy_factory(context) -> Policy`` is called once per episode, right after the seeded
 reset, with an :class:`EpisodeContext` (task, dock, seed, attribute and the env itself, which
 only scripted policies may read).
+
+:func:`evaluate` takes what is played (an :class:`EvalPlan`: task, docks and their env seeds, step
+cap, success criterion) apart from what the policy observes (an :class:`ObsSpec`), and returns an
+:class:`EvalReport`, whose ``model_dump(mode="json")`` is the JSON it writes.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -37,12 +41,13 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.dataset import DatasetAttrs, SourceDataset, open_dataset
+from pydantic import BaseModel, ConfigDict, SerializerFunctionWrapHandler, model_serializer
 
 from .control import action_rows, sim_action
 from .envs import OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, placement_of, reset, task_spec
 from .expert import OPEN, ScriptedExpert
 from .observe import Observer, Workspace, contract_attrs
-from .success import TASK, SuccessCheck
+from .success import SUCCESS_MODES, TASK, SuccessCheck
 
 
 @runtime_checkable
@@ -153,7 +158,7 @@ def dock_key(dock) -> DockKey:
 
 def dataset_case_objects(dataset: str | Path | SourceDataset) -> dict[DockKey, list]:
     """Dock -> the moved objects of each of its episodes (``{name: M}`` or None), in the order of
-    :func:`dataset_cases`' seeds: what ``evaluate(case_objects=...)`` re-creates after each reset."""
+    :func:`dataset_cases`' seeds: what :meth:`EvalPlan.from_cases`' ``objects`` re-creates after each reset."""
     src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
     out: dict[DockKey, list] = {}
     for i, d in enumerate(src.base_poses):
@@ -317,124 +322,296 @@ def _policy_attrs(spec, env, attrs: DatasetAttrs | None) -> DatasetAttrs:
     return attrs or native
 
 
-def _dock_row(dock: DockKey, res: list[dict]) -> dict[str, Any]:
-    """One dock's line of the success table from its episodes' ``run_policy_episode`` results."""
-    ok = [r["success"] for r in res]
-    return {
-        "dock": list(dock),
-        "success": int(sum(ok)),
-        "episodes": len(ok),
-        "rate": sum(ok) / len(ok),
-        "per_episode": ok,
-        "steps": [r["steps"] for r in res],
-    }
+@dataclass(frozen=True)
+class DockCases:
+    """One dock of an :class:`EvalPlan` and the episodes played there, in order: ``seeds`` their env
+    seeds, ``objects`` per seed the objects to move after its reset (``{name: M (4, 4)}`` world, as
+    :func:`.envs.placement_of` gives them; None: where the seed put them)."""
+
+    dock: DockKey
+    seeds: tuple[int, ...]
+    objects: tuple[dict | None, ...]
+
+
+@dataclass(frozen=True)
+class EvalPlan:
+    """What an evaluation plays: the ``task``, its ``cases`` (one :class:`DockCases` per dock, in the
+    order of the table's lines), the step cap of an episode (``max_steps``; None: the task's own) and
+    what counts as success (``success``, :data:`~.success.SUCCESS_MODES`).
+
+    Build it with :meth:`at_docks`, :meth:`from_cases` or :meth:`from_dataset`; ValueError for an
+    unknown task or success mode, or a plan without an episode.
+    """
+
+    task: str
+    cases: tuple[DockCases, ...]
+    max_steps: int | None = None
+    success: str = TASK
+
+    def __post_init__(self) -> None:
+        task_spec(self.task)
+        if self.success not in SUCCESS_MODES:
+            raise ValueError(f"success: one of {', '.join(SUCCESS_MODES)}, got {self.success!r}")
+        if not self.cases or not all(c.seeds for c in self.cases):
+            raise ValueError("evaluate: need at least one dock and one episode")
+
+    @classmethod
+    def at_docks(
+        cls,
+        task: str,
+        docks: Sequence[Sequence[float]],
+        episodes: int,
+        seed: int = 0,
+        *,
+        max_steps: int | None = None,
+        success: str = TASK,
+    ) -> EvalPlan:
+        """Every dock of ``docks`` (``(x m, y m, yaw rad)`` world each; one given twice plays once) on
+        the same env seeds ``seed .. seed + episodes - 1``."""
+        seeds = list(range(seed, seed + episodes))
+        return cls.from_cases(task, {dock_key(d): seeds for d in docks}, max_steps=max_steps, success=success)
+
+    @classmethod
+    def from_cases(
+        cls,
+        task: str,
+        cases: Mapping[DockKey, Sequence[int]],
+        objects: Mapping[DockKey, Sequence[dict | None]] | None = None,
+        *,
+        max_steps: int | None = None,
+        success: str = TASK,
+    ) -> EvalPlan:
+        """Each dock of ``cases`` on its own env seeds (:func:`dataset_cases`); ``objects``: per dock,
+        the objects to move after each of its seeds' reset, parallel to its seeds
+        (:func:`dataset_case_objects`; a dock it leaves out keeps every seed's objects)."""
+        out = []
+        for dock, seeds in cases.items():
+            moves = (objects or {}).get(dock) or [None] * len(seeds)
+            if len(moves) != len(seeds):
+                raise ValueError(f"evaluate: dock {list(dock)} has {len(seeds)} seeds but {len(moves)} object moves")
+            out.append(DockCases(dock_key(dock), tuple(int(s) for s in seeds), tuple(moves)))
+        return cls(task, tuple(out), max_steps, success)
+
+    @classmethod
+    def from_dataset(
+        cls,
+        task: str,
+        dataset: str | Path | SourceDataset,
+        *,
+        max_steps: int | None = None,
+        success: str = TASK,
+    ) -> EvalPlan:
+        """Every (dock, env seed, object placement) the dataset's episodes recorded, in its order: the
+        cases a :meth:`ReplayPolicy.factory` of it replays."""
+        src = dataset if isinstance(dataset, SourceDataset) else open_dataset(dataset)
+        return cls.from_cases(task, dataset_cases(src), dataset_case_objects(src), max_steps=max_steps, success=success)
+
+    @property
+    def seeds(self) -> list[int]:
+        """Every env seed the plan plays, sorted, each once."""
+        return sorted({s for c in self.cases for s in c.seeds})
+
+    @property
+    def episodes(self) -> int:
+        """How many episodes the plan plays."""
+        return sum(len(c.seeds) for c in self.cases)
+
+
+@dataclass(frozen=True)
+class ObsSpec:
+    """What the policy observes and the contract it speaks.
+
+    attrs: its contract (state/action columns, rotation, camera; pass its training dataset's; None:
+    :func:`.observe.contract_attrs` of the env, rot6d); camera: the env's camera when
+    :func:`evaluate` makes the env (None: attrs' camera, else :class:`.envs.CameraSetup`'s default);
+    workspace: the crop box; num_points: points per cloud; rgb: xyz + rgb 0-255 columns (C = 6)
+    instead of xyz; capture: :data:`CAPTURE_READ` renders only the observations the policy reads (a
+    :class:`ChunkPolicy`'s history), with the same actions and success table as
+    :data:`CAPTURE_EVERY`, every step.
+    """
+
+    attrs: DatasetAttrs | None = None
+    camera: CameraSetup | None = None
+    workspace: Workspace = Workspace()
+    num_points: int = 1024
+    rgb: bool = False
+    capture: str = CAPTURE_READ
+
+    def __post_init__(self) -> None:
+        if self.capture not in CAPTURE_MODES:
+            raise ValueError(f"capture: one of {', '.join(CAPTURE_MODES)}, got {self.capture!r}")
+
+    @classmethod
+    def of_dataset(cls, dataset: SourceDataset, capture: str = CAPTURE_READ) -> ObsSpec:
+        """Observations as ``dataset`` holds them: its contract, points per cloud and colour columns."""
+        return cls(dataset.attrs, num_points=dataset.num_points, rgb=dataset.channels == 6, capture=capture)
+
+    def env_camera(self) -> CameraSetup | None:
+        """The camera of an env made for these observations (None: the env's default)."""
+        if self.camera is None and self.attrs is not None and self.attrs.camera is not None:
+            return CameraSetup.from_spec(self.attrs.camera)
+        return self.camera
+
+
+class _TableModel(BaseModel):
+    """A part of the success table: unknown keys are refused, so a table read back is one this wrote."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class DockResult(_TableModel):
+    """One dock's line of the success table: ``success`` of its ``episodes`` succeeded (``rate``);
+    per episode, in the plan's seed order, whether it succeeded and its steps (the cap when not)."""
+
+    dock: DockKey
+    success: int
+    episodes: int
+    rate: float
+    per_episode: list[bool]
+    steps: list[int]
+
+    @classmethod
+    def of(cls, dock: DockKey, results: Sequence[dict]) -> DockResult:
+        """The line of ``dock`` from its episodes' :func:`run_policy_episode` results."""
+        ok = [bool(r["success"]) for r in results]
+        steps = [int(r["steps"]) for r in results]
+        return cls(dock=dock, success=sum(ok), episodes=len(ok), rate=sum(ok) / len(ok), per_episode=ok, steps=steps)
+
+
+class OverallResult(_TableModel):
+    """The episodes of every dock together."""
+
+    success: int
+    episodes: int
+    rate: float
+
+
+class RecordedRollout(_TableModel):
+    """The episode written as a one-episode dataset (the plan's first): where and on which seed it
+    played, whether it succeeded, its steps and the dataset's ``path``."""
+
+    dock: DockKey
+    seed: int
+    success: bool
+    steps: int
+    path: str
+
+
+class EvalReport(_TableModel):
+    """The success table of :func:`evaluate`; ``model_dump(mode="json")`` is the JSON it writes.
+
+    seeds: every env seed played, sorted; docks: one line per dock, in the plan's order; seconds:
+    the whole evaluation's wall-clock time (making the env included); rollout: only when one was
+    recorded (the dump leaves it out otherwise, rather than writing null).
+    """
+
+    task: str
+    success_mode: str
+    seeds: list[int]
+    docks: list[DockResult]
+    overall: OverallResult
+    seconds: float
+    rollout: RecordedRollout | None = None
+
+    @model_serializer(mode="wrap")
+    def _without_absent_rollout(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        out = handler(self)
+        if self.rollout is None:
+            out.pop("rollout", None)
+        return out
+
+    @classmethod
+    def of(cls, plan: EvalPlan, docks: list[DockResult], rollout: RecordedRollout | None, seconds: float) -> EvalReport:
+        """The table of ``plan`` from its docks' lines (in the plan's order)."""
+        n_ok, n = sum(d.success for d in docks), sum(d.episodes for d in docks)
+        overall = OverallResult(success=n_ok, episodes=n, rate=n_ok / n)
+        return cls(
+            task=plan.task,
+            success_mode=plan.success,
+            seeds=plan.seeds,
+            docks=docks,
+            overall=overall,
+            seconds=seconds,
+            rollout=rollout,
+        )
+
+
+def _play(
+    env,
+    policy_factory: Callable[[EpisodeContext], Policy],
+    plan: EvalPlan,
+    observer: Observer,
+    capture: str,
+    on_episode: Callable[[int, int], None] | None,
+    record_rollout: str | Path | None,
+) -> tuple[list[DockResult], RecordedRollout | None]:
+    """Every episode of ``plan``, in order: one line per dock, and the first episode's rollout when
+    ``record_rollout`` names where to write it (see :func:`evaluate`)."""
+    max_steps = plan.max_steps or task_spec(plan.task).max_steps
+    ctx_base = {"task": plan.task, "attrs": observer.attrs}
+    lines, rollout, done = [], None, 0
+    for case in plan.cases:
+        results = []
+        for seed, objects in zip(case.seeds, case.objects, strict=True):
+            path = record_rollout if rollout is None else None
+            r = run_policy_episode(
+                env,
+                policy_factory,
+                ctx_base,
+                observer,
+                seed,
+                case.dock,
+                max_steps,
+                plan.success,
+                record=path is not None,
+                objects=objects,
+                capture=capture,
+            )
+            if path is not None:
+                write_rollout(path, observer.attrs, r, case.dock, seed)
+                rollout = RecordedRollout(
+                    dock=case.dock, seed=seed, success=r["success"], steps=r["steps"], path=str(path)
+                )
+            results.append(r)
+            done += 1
+            if on_episode is not None:
+                on_episode(done, plan.episodes)
+        lines.append(DockResult.of(case.dock, results))
+    return lines, rollout
 
 
 def evaluate(
     policy_factory: Callable[[EpisodeContext], Policy],
-    task: str,
-    docks: Sequence[Sequence[float]],
-    episodes: int,
-    seed: int,
+    plan: EvalPlan,
+    obs_spec: ObsSpec | None = None,
     *,
-    env_seeds: Sequence[int] | None = None,
-    attrs: DatasetAttrs | None = None,
-    camera: CameraSetup | None = None,
-    workspace: Workspace | None = None,
-    num_points: int = 1024,
-    rgb: bool = False,
-    max_steps: int | None = None,
-    report: str | Path | None = None,
-    cases: dict[DockKey, list[int]] | None = None,
     env=None,
-    success: str = TASK,
+    report: str | Path | None = None,
     on_episode: Callable[[int, int], None] | None = None,
     record_rollout: str | Path | None = None,
-    case_objects: dict[DockKey, list] | None = None,
-    capture: str = CAPTURE_READ,
-) -> dict:
-    """Success table of ``policy_factory`` on ``task`` at each dock.
+) -> EvalReport:
+    """Success table of ``policy_factory`` playing ``plan``, observing as ``obs_spec`` says (None:
+    ``ObsSpec()``).
 
-    Every dock is tried on the same env seeds (``env_seeds``, default ``seed .. seed +
-    episodes - 1``), unless ``cases`` maps each dock to its own seeds (:func:`dataset_cases`).
-    attrs: the contract the policy speaks (default :func:`.observe.contract_attrs`, rot6d;
-    pass a training dataset's); camera / workspace / num_points / rgb: its observations.
-    env: reuse a dock env of ``task``. success: what counts (:data:`~.success.SUCCESS_MODES`).
-    on_episode(done, total): called after each episode (progress; an exception it raises stops).
-    case_objects: per dock, the objects to move after each of its seeds' reset (parallel to ``cases``,
-    :func:`dataset_case_objects`). record_rollout: write the first episode's frames there as a
-    one-episode contract dataset (what the policy saw and did, for the episode viewer). capture:
-    :data:`CAPTURE_READ` renders only the observations the policy reads (a :class:`ChunkPolicy`'s
-    history), with the same actions and success table as :data:`CAPTURE_EVERY`, every step. Returns
-    ``{task, success_mode, seeds, docks: [{dock, success, episodes, rate, per_episode, steps}],
-    overall: {success, episodes, rate}, seconds}``, plus ``rollout: {dock, seed, success, steps,
-    path}`` when one was recorded.
+    env: reuse a dock env of the plan's task (its camera and observation mode then apply). report:
+    also write the table there as JSON. on_episode(done, total): called after each episode
+    (progress; an exception it raises stops). record_rollout: write the first episode's frames there
+    as a one-episode contract dataset (what the policy saw and did, for the episode viewer); the
+    table's ``rollout`` then says which episode it was.
     """
-    spec = task_spec(task)
-    if capture not in CAPTURE_MODES:
-        raise ValueError(f"capture: one of {', '.join(CAPTURE_MODES)}, got {capture!r}")
-    seeds = [int(s) for s in (env_seeds if env_seeds is not None else range(seed, seed + episodes))]
-    plan = cases if cases is not None else {dock_key(d): seeds for d in docks}
-    if not plan or not all(plan.values()):
-        raise ValueError("evaluate: need at least one dock and one episode")
-    if camera is None and attrs is not None and attrs.camera is not None:
-        camera = CameraSetup.from_spec(attrs.camera)
+    obs_spec = ObsSpec() if obs_spec is None else obs_spec
     t0 = time.perf_counter()
     own = env is None
     if own:
-        env = make_env(task, camera=camera, obs_mode=OBS_RGB if rgb else OBS_XYZ)
+        env = make_env(plan.task, camera=obs_spec.env_camera(), obs_mode=OBS_RGB if obs_spec.rgb else OBS_XYZ)
     try:
-        attrs = _policy_attrs(spec, env, attrs)
-        observer = Observer(env, attrs, num_points, workspace or Workspace(), rgb)
-        rows: list[dict[str, Any]] = []
-        rollout, done, total = None, 0, sum(len(v) for v in plan.values())
-        for dock, dock_seeds in plan.items():
-            res = []
-            moves = (case_objects or {}).get(dock) or [None] * len(dock_seeds)
-            for s, objects in zip(dock_seeds, moves, strict=True):
-                rec = record_rollout is not None and rollout is None  # the first episode only
-                r = run_policy_episode(
-                    env,
-                    policy_factory,
-                    {"task": task, "attrs": attrs},
-                    observer,
-                    s,
-                    dock,
-                    max_steps or spec.max_steps,
-                    success,
-                    record=rec,
-                    objects=objects,
-                    capture=capture,
-                )
-                if rec and record_rollout is not None:
-                    write_rollout(record_rollout, attrs, r, dock, s)
-                    rollout = {
-                        "dock": list(dock),
-                        "seed": s,
-                        "success": r["success"],
-                        "steps": r["steps"],
-                        "path": str(record_rollout),
-                    }
-                res.append(r)
-                done += 1
-                if on_episode is not None:
-                    on_episode(done, total)
-            rows.append(_dock_row(dock, res))
+        attrs = _policy_attrs(task_spec(plan.task), env, obs_spec.attrs)
+        observer = Observer(env, attrs, obs_spec.num_points, obs_spec.workspace, obs_spec.rgb)
+        docks, rollout = _play(env, policy_factory, plan, observer, obs_spec.capture, on_episode, record_rollout)
     finally:
         if own:
             env.close()
-    n_ok, n = sum(r["success"] for r in rows), sum(r["episodes"] for r in rows)
-    used = sorted({s for v in plan.values() for s in v})
-    out = {
-        "task": task,
-        "success_mode": success,
-        "seeds": used,
-        "docks": rows,
-        "overall": {"success": n_ok, "episodes": n, "rate": n_ok / n},
-        "seconds": round(time.perf_counter() - t0, 2),
-    }
-    if rollout is not None:
-        out["rollout"] = rollout
+    out = EvalReport.of(plan, docks, rollout, seconds=round(time.perf_counter() - t0, 2))
     if report is not None:
-        write_json_atomic(report, out, indent=1)
+        write_json_atomic(report, out.model_dump(mode="json"), indent=1)
     return out

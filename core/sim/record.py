@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,70 @@ def run_expert_episode(
     return {"frames": frames, "success": first is not None, "first_success": first, "solved_at_reset": False}
 
 
+@dataclass
+class _Attempts:
+    """The seeds tried so far, by outcome, and the frame count of each kept episode."""
+
+    kept: list[int] = field(default_factory=list)
+    failed: list[int] = field(default_factory=list)
+    solved_at_reset: list[int] = field(default_factory=list)
+    frames: list[int] = field(default_factory=list)
+
+
+def _record_seeds(
+    writer: DatasetWriter,
+    env,
+    task: str,
+    observer: Observer,
+    seeds: range,
+    episodes: int,
+    dock,
+    *,
+    tail: int,
+    expert: str,
+) -> _Attempts:
+    """Play ``seeds`` in order at ``dock`` (x m, y m, yaw rad world) until ``episodes`` succeed, writing
+    each success."""
+    tried = _Attempts()
+    for s in seeds:
+        ep = run_expert_episode(env, task, observer, s, dock, task_spec(task).max_steps, tail, expert)
+        if ep["solved_at_reset"]:
+            tried.solved_at_reset.append(s)
+            continue
+        if not ep["success"]:
+            tried.failed.append(s)
+            continue
+        f = ep["frames"]
+        writer.add_episode(
+            f["point_cloud"],
+            f["state"],
+            f["action"],
+            base_pose=np.asarray(dock),
+            point_label=f["point_label"],
+            joint_pos=f["joint_pos"],
+            env_seed=s,
+        )
+        tried.kept.append(s)
+        tried.frames.append(len(f["action"]))
+        if len(tried.kept) == episodes:
+            break
+    return tried
+
+
+def _sim_attribute(task: str, workspace: Workspace, num_points: int, rgb: bool, tail: int, expert: str) -> dict:
+    """The :data:`SIM_ATTR` attribute: how the episodes were recorded."""
+    return {
+        "task": task,
+        "env_id": task_spec(task).dock_env_id,
+        "control_mode": "pd_ee_pose",
+        "workspace": workspace.to_dict(),
+        "num_points": num_points,
+        "rgb": rgb,
+        "tail": tail,
+        "expert": expert,
+    }
+
+
 def record(
     task: str,
     episodes: int,
@@ -108,58 +173,28 @@ def record(
     try:
         attrs = contract_attrs(spec, camera_params(env), rotation, workspace)
         observer = Observer(env, attrs, num_points, workspace, rgb)
-        kept, failed, solved, lengths = [], [], [], []
         limit = max_attempts if max_attempts is not None else 2 * episodes + 4
         with DatasetWriter(out, attrs, overwrite=overwrite) as writer:
-            for s in range(seed, seed + limit):
-                ep = run_expert_episode(env, task, observer, s, dock, spec.max_steps, tail, expert)
-                if ep["solved_at_reset"]:
-                    solved.append(s)
-                    continue
-                if not ep["success"]:
-                    failed.append(s)
-                    continue
-                f = ep["frames"]
-                writer.add_episode(
-                    f["point_cloud"],
-                    f["state"],
-                    f["action"],
-                    base_pose=np.asarray(dock),
-                    point_label=f["point_label"],
-                    joint_pos=f["joint_pos"],
-                    env_seed=s,
-                )
-                kept.append(s)
-                lengths.append(len(f["action"]))
-                if len(kept) == episodes:
-                    break
-            if not kept:
+            seeds = range(seed, seed + limit)
+            tried = _record_seeds(writer, env, task, observer, seeds, episodes, dock, tail=tail, expert=expert)
+            if not tried.kept:
                 raise RuntimeError(f"{task}: the expert succeeded in none of seeds {seed}..{seed + limit - 1}")
     finally:
         if own:
             env.close()
-    sim = {
-        "task": task,
-        "env_id": spec.dock_env_id,
-        "control_mode": "pd_ee_pose",
-        "workspace": workspace.to_dict(),
-        "num_points": num_points,
-        "rgb": rgb,
-        "tail": tail,
-        "expert": expert,
-    }
+    sim = _sim_attribute(task, workspace, num_points, rgb, tail, expert)
     zarr.open_group(str(out), mode="r+").attrs[SIM_ATTR] = sim
     return {
         "task": task,
         "expert": expert,
         "out": str(out),
         "dock": list(dock),
-        "seeds": kept,
-        "failed_seeds": failed,
-        "solved_at_reset_seeds": solved,
-        "frames": lengths,
+        "seeds": tried.kept,
+        "failed_seeds": tried.failed,
+        "solved_at_reset_seeds": tried.solved_at_reset,
+        "frames": tried.frames,
         "seconds": round(time.perf_counter() - t0, 2),
-        "complete": len(kept) == episodes,
+        "complete": len(tried.kept) == episodes,
     }
 
 

@@ -20,8 +20,9 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from dockanywhere.core.dataset import DatasetError, DatasetWriter, Episode, SourceDataset, open_dataset
+from dockanywhere.core.dataset.writer import compression_level_of
 from dockanywhere.core.docks.feasibility import simulation_summary
-from dockanywhere.core.pipeline import AugmentError
+from dockanywhere.core.errors import AugmentError
 from dockanywhere.core.report import AugmentReport, EpisodeReport, Refusal, SimulationCounts, parse_report
 from dockanywhere.core.vocabulary import RefusalReason
 
@@ -145,7 +146,8 @@ def keep_successes(
     own = env is None
     try:
         env = _own_env(task) if own else env
-        with DatasetWriter(out_path, src.attrs, overwrite=overwrite) as writer:
+        level = compression_level_of(dataset_path)  # the kept episodes are stored as augment stored them
+        with DatasetWriter(out_path, src.attrs, overwrite=overwrite, compression_level=level) as writer:
             kept, failed = _replay_all(env, src, report.episodes, task, writer, progress, on_progress)
             if not kept:
                 if not allow_empty:

@@ -196,6 +196,91 @@ def _object_paths(
     return out
 
 
+def _verbatim_frames(gen: GeneratedActions, moved_skills: frozenset[int]) -> np.ndarray:
+    """``(T',) bool`` the output frames that repeat their source frame verbatim: those of skill
+    segments, unless a placement moved the skill's object (its source start is in ``moved_skills``)."""
+    fixed = np.zeros(len(gen.source_frame), dtype=bool)
+    for seg in gen.segments:
+        if seg["kind"] == SegmentKind.SKILL:
+            fixed[seg["output"][0] : seg["output"][1]] = seg["source"][0] not in moved_skills
+    return fixed
+
+
+def _move_by_link(
+    pc: np.ndarray, moving: np.ndarray, dT: np.ndarray, arm_links: ArmLinks, src: np.ndarray, observed: ObservedJoints
+) -> None:
+    """Link-wise mode: move each arm point of ``pc`` ``(T', N, C)`` with its link, the other
+    ``moving`` ``(T', N) bool`` points (held objects) by the hand's ``dT`` ``(T', 4, 4)`` world.
+
+    At a new dock the arm's links stand elsewhere even while the hand repeats a skill, so arm points
+    move with their links in every frame (the hand's own motion is ~0 in skills). The links are posed
+    at ``observed``'s joints, solved here for every frame.
+    """
+    links = arm_links.point_links[src]
+    arm = links >= 0
+    observed(np.arange(len(src)))
+    move_points(pc, moving & ~arm, dT)
+    link_poses = observed.robot.link_poses(observed.out, observed.dock)
+    move_points_by_link(pc, links, link_poses @ arm_links.links_inverse[src])
+
+
+def _move_placed_objects(
+    pc: np.ndarray,
+    parsed: ParsedEpisode,
+    labels: np.ndarray,
+    src: np.ndarray,
+    dT: np.ndarray,
+    fixed: np.ndarray,
+    object_motion: np.ndarray,
+) -> None:
+    """Move the resting points of each object of ``pc`` ``(T', N, C)`` (``labels`` ``(T', N)``)
+    along its path under the placement ``object_motion`` ``(K, 4, 4)`` world (:func:`_object_paths`)."""
+    paths = _object_paths(parsed, src, dT, fixed, object_motion)
+    resting = ~parsed.masks.moving[src]
+    for k, lab in enumerate(parsed.objects.labels):
+        if np.all(paths[k] == np.eye(4)):
+            continue
+        move_points(pc, resting & (labels == lab), paths[k])
+
+
+def _edited_rows(
+    episode, parsed: ParsedEpisode, gen: GeneratedActions, attrs, new_ee: np.ndarray, fixed: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The new episode's state ``(T', Ds) float32`` (end effector at ``new_ee`` ``(T', 4, 4)`` world)
+    and action ``(T', Da) float32`` (the generated poses); other columns are copied."""
+    src = gen.source_frame
+    state_src, src_action = episode.state[src], episode.action[src]
+    # the parse decoded the source rows' rotations: the edit does not decode them again
+    state = attrs.state.with_poses(state_src, new_ee, attrs.rotation, parsed.ee_poses[src, :3, :3])
+    action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation, parsed.action_poses[src, :3, :3])
+    # Skill frames' actions and states are the source's, bit for bit (unless a placement moved the
+    # skill's object); so are their points in rigid mode (in link-wise mode only the arm's points moved).
+    state[fixed] = state_src[fixed]
+    action[fixed] = src_action[fixed]
+    return state.astype(np.float32), action.astype(np.float32)
+
+
+def _robot_renderer(
+    robot,
+    camera,
+    episode,
+    pc: np.ndarray,
+    labels: np.ndarray,
+    crop: tuple[np.ndarray, np.ndarray] | None,
+    observed: ObservedJoints,
+    joint_out: np.ndarray,
+    times: dict[str, float],
+) -> Callable[[np.ndarray], None]:
+    """Rendered mode: what renders the robot's points of the given output frames into ``pc``
+    ``(T', N, C)`` (``labels`` ``(T', N)``) in place, at the joints ``observed`` solves for them
+    first (copied into ``joint_out`` ``(T', dof) float32``). crop: as :func:`synthesize` takes it;
+    times: see :func:`_observe_and_render`."""
+    xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
+    box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))
+    draw = functools.partial(render_robot_points, robot, camera, observed.out, observed.dock, pc, labels, box)
+    return functools.partial(_observe_and_render, observed, draw, observed.out, joint_out, times)
+
+
 def synthesize(
     episode,
     parsed: ParsedEpisode,
@@ -226,70 +311,36 @@ def synthesize(
     (link-wise mode; made here when None).
     """
     src = gen.source_frame
-    fixed = np.zeros(len(src), dtype=bool)  # skill frames that repeat the source verbatim
-    for seg in gen.segments:
-        if seg["kind"] == SegmentKind.SKILL:
-            fixed[seg["output"][0] : seg["output"][1]] = seg["source"][0] not in moved_skills
+    fixed = _verbatim_frames(gen, moved_skills)
     dT = gen.poses @ frames.invert(parsed.action_poses[src])  # (T', 4, 4)
     pc = episode.point_cloud[src]  # fancy indexing copies: the source stays untouched
-    src_action = episode.action[src]
     moving = parsed.masks.moving[src] & ~fixed[:, None]
     labels = parsed.masks.labels[src]
     has_joints = episode.joint_pos is not None and robot is not None
     mode = robot_points_mode(has_joints, attrs.camera is not None, robot_points)
     new_ee = dT @ parsed.ee_poses[src]
     joint_pos = np.array(gen.joints, dtype=np.float64) if has_joints else None
+    # the arm as the new observations show it, solved from the planned joints (link-wise, rendered)
+    observed = None if joint_pos is None else ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)
     if mode == RobotPoints.LINKWISE:
-        assert joint_pos is not None  # link-wise mode has joints
-        # At a new dock the arm's links stand elsewhere even while the hand repeats a skill:
-        # arm points move with their links in every frame (the hand's own motion is ~0 in skills),
-        # held objects with the hand.
-        arm_links = arm_links or ArmLinks(robot, episode, parsed, source_dock)
-        links = arm_links.point_links[src]
-        arm = links >= 0
-        ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)(np.arange(len(src)))
-        move_points(pc, moving & ~arm, dT)
-        move_points_by_link(pc, links, robot.link_poses(joint_pos, dock) @ arm_links.links_inverse[src])
+        assert observed is not None  # link-wise mode has joints
+        _move_by_link(pc, moving, dT, arm_links or ArmLinks(robot, episode, parsed, source_dock), src, observed)
     else:
         move_points(pc, moving, dT)
     if object_motion is not None:
-        paths = _object_paths(parsed, src, dT, fixed, object_motion)
-        resting = ~parsed.masks.moving[src]
-        for k, lab in enumerate(parsed.objects.labels):
-            if np.all(paths[k] == np.eye(4)):
-                continue
-            move_points(pc, resting & (labels == lab), paths[k])
-    state_src = episode.state[src]
-    # the parse decoded the source rows' rotations: the edit does not decode them again
-    state = attrs.state.with_poses(state_src, new_ee, attrs.rotation, parsed.ee_poses[src, :3, :3])
-    action = attrs.action.with_poses(src_action, gen.poses, attrs.rotation, parsed.action_poses[src, :3, :3])
-    # Skill frames' actions and states are the source's, bit for bit (unless a placement moved the
-    # skill's object); so are their points in rigid mode (in link-wise mode only the arm's points moved).
-    state[fixed] = state_src[fixed]
-    action[fixed] = src_action[fixed]
-    if episode.joint_pos is None:
-        joint_pos = None
-    elif not has_joints:  # no robot model given: the planned joints are the best estimate
-        joint_pos = gen.joints
-    joint_out = None if joint_pos is None else joint_pos.astype(np.float32)
+        _move_placed_objects(pc, parsed, labels, src, dT, fixed, object_motion)
+    state, action = _edited_rows(episode, parsed, gen, attrs, new_ee, fixed)
+    # without a robot model the planned joints are the best estimate of the observed ones
+    joint_out = (
+        None if episode.joint_pos is None else (gen.joints if joint_pos is None else joint_pos).astype(np.float32)
+    )
     render = unrendered = None
     times: dict[str, float] = {}
     if mode == RobotPoints.RENDERED:
-        assert joint_pos is not None and joint_out is not None  # rendered mode has joints
-        xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
-        box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))
-        render = functools.partial(
-            _observe_and_render,
-            ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos),
-            functools.partial(render_robot_points, robot, attrs.camera, joint_pos, dock, pc, labels, box),
-            joint_pos,
-            joint_out,
-            times,
-        )
+        assert observed is not None and joint_out is not None  # rendered mode has joints
+        render = _robot_renderer(robot, attrs.camera, episode, pc, labels, crop, observed, joint_out, times)
         unrendered = np.ones(len(pc), dtype=bool)
-    syn = SyntheticEpisode(
-        pc, state.astype(np.float32), action.astype(np.float32), labels, joint_out, mode, times, render, unrendered
-    )
+    syn = SyntheticEpisode(pc, state, action, labels, joint_out, mode, times, render, unrendered)
     if not defer_render:
         syn.render()
     return syn

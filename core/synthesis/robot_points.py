@@ -161,6 +161,76 @@ def fps(xyz: np.ndarray, n: int) -> np.ndarray:
     )
 
 
+@dataclass(frozen=True)
+class _PosedLinks:
+    """The robot's links at the ``F`` frames to render, as the z-buffer reads them.
+
+    img_T_link ``(F, L, 3, 4) float32``: intrinsics times camera-from-link, so a link-frame point gives
+    pixel coordinates times depth; eye ``(F, L, 3) float32``: the camera in each link's frame (for the
+    samples' facing); img_corners ``(F, L', 8, 3)`` and touches ``(F, L') bool``: each sampled link's
+    box (:attr:`SurfaceSamples.corners`) in the image, and whether it meets the crop box in the world.
+    """
+
+    img_T_link: np.ndarray
+    eye: np.ndarray
+    img_corners: np.ndarray
+    touches: np.ndarray
+
+    @classmethod
+    def at(cls, links: np.ndarray, camera, corners: np.ndarray, low: np.ndarray, high: np.ndarray) -> _PosedLinks:
+        """links ``(F, L, 4, 4)`` world poses; camera: the dataset's; corners ``(L', 8, 3)`` in each
+        link's frame; ``low``, ``high`` ``(3,)`` world m the crop box."""
+        K = np.asarray(camera.intrinsic, dtype=np.float64)
+        img_T_link = (K @ frames.invert(np.asarray(camera.extrinsic, dtype=np.float64))[:3] @ links).astype(np.float32)
+        link_T_cam = frames.invert(links) @ np.asarray(camera.extrinsic, dtype=np.float64)
+        eye = link_T_cam[..., :3, 3].astype(np.float32)
+        sampled = links[:, : len(corners)]
+        world_corners = np.einsum("tlij,lcj->tlci", sampled[..., :3, :3], corners) + sampled[:, :, None, :3, 3]
+        touches = np.all(world_corners.max(axis=2) >= low, axis=2) & np.all(world_corners.min(axis=2) <= high, axis=2)
+        img_corners = (
+            np.einsum("tlij,lcj->tlci", img_T_link[:, : len(corners), :, :3], corners)
+            + img_T_link[:, : len(corners), None, :, 3]
+        )
+        return cls(img_T_link, eye, img_corners, touches)
+
+
+def _visible_points(
+    posed: _PosedLinks,
+    chunk: np.ndarray,
+    links: np.ndarray,
+    samples: SurfaceSamples,
+    camera,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The visible robot points inside the crop box ``low``, ``high`` ``(3,)`` world m of the frames
+    ``chunk`` (indices into ``posed``'s and ``links``' ``(F, L, 4, 4)`` frames): ``(M, 3) float64``
+    world m in frame order, and ``(len(chunk) + 1,)`` the bounds of each frame's run of them."""
+    width, height = int(camera.width), int(camera.height)
+    bits = len(samples.link).bit_length()
+    best = np.full((len(chunk), width * height), zbuffer.EMPTY)
+    zbuffer.zbuffer(
+        best,
+        posed.img_T_link[chunk],
+        posed.eye[chunk],
+        posed.img_corners[chunk],
+        posed.touches[chunk],
+        samples.points_f32,
+        samples.normals_f32,
+        samples.offsets,
+        samples.run_table,
+        width,
+        height,
+        bits,
+        zbuffer.depth_scale(bits),
+    )
+    flat = best.ravel()
+    at = np.flatnonzero(flat != zbuffer.EMPTY)
+    world, inside = zbuffer.visible_points(flat, at, links[chunk], samples.link, samples.points, low, high, bits)
+    f, world = at[inside] // (width * height), world[inside]
+    return world, np.searchsorted(f, np.arange(len(chunk) + 1))
+
+
 def render_robot_points(
     robot,
     camera,
@@ -196,46 +266,11 @@ def render_robot_points(
         return
     # only the frames asked for: the rest may be rendered by a later call
     links = robot.link_poses(np.asarray(joints, dtype=np.float64)[todo], dock)  # (F, L, 4, 4), one FK pass
-    # intrinsics times camera-from-link: one product per link gives pixel coordinates times depth
-    K = np.asarray(camera.intrinsic, dtype=np.float64)
-    img_T_link = (K @ frames.invert(np.asarray(camera.extrinsic, dtype=np.float64))[:3] @ links).astype(np.float32)
-    # the camera's position in each link's frame, for the samples' facing
-    link_T_cam = frames.invert(links) @ np.asarray(camera.extrinsic, dtype=np.float64)
-    eye = link_T_cam[..., :3, 3].astype(np.float32)
     low, high = (np.asarray(b, dtype=np.float64) for b in box)
-    # each link's sample box in the world (its corners' box) and in the image, per frame
-    corners = samples.corners  # (L, 8, 3)
-    sampled = links[:, : len(corners)]
-    world_corners = np.einsum("tlij,lcj->tlci", sampled[..., :3, :3], corners) + sampled[:, :, None, :3, 3]
-    touches = np.all(world_corners.max(axis=2) >= low, axis=2) & np.all(world_corners.min(axis=2) <= high, axis=2)
-    img_corners = (
-        np.einsum("tlij,lcj->tlci", img_T_link[:, : len(corners), :, :3], corners)
-        + img_T_link[:, : len(corners), None, :, 3]
-    )
-    P, HW = len(samples.link), int(camera.width) * int(camera.height)
-    bits = P.bit_length()
+    posed = _PosedLinks.at(links, camera, samples.corners, low, high)
+    HW = int(camera.width) * int(camera.height)
     for chunk in np.array_split(np.arange(len(todo)), -(-len(todo) * HW // _CHUNK_PIXELS)):
-        best = np.full((len(chunk), HW), zbuffer.EMPTY)
-        zbuffer.zbuffer(
-            best,
-            img_T_link[chunk],
-            eye[chunk],
-            img_corners[chunk],
-            touches[chunk],
-            samples.points_f32,
-            samples.normals_f32,
-            samples.offsets,
-            samples.run_table,
-            int(camera.width),
-            int(camera.height),
-            bits,
-            zbuffer.depth_scale(bits),
-        )
-        flat = best.ravel()
-        at = np.flatnonzero(flat != zbuffer.EMPTY)
-        world, inside = zbuffer.visible_points(flat, at, links[chunk], samples.link, samples.points, low, high, bits)
-        f, world = at[inside] // HW, world[inside]
-        ends = np.searchsorted(f, np.arange(len(chunk) + 1))
+        world, ends = _visible_points(posed, chunk, links, samples, camera, low, high)
         t1 = time.perf_counter()
         for j, t in enumerate(todo[chunk]):
             robot_xyz = world[ends[j] : ends[j + 1]]

@@ -21,17 +21,16 @@ def _ints(text: str) -> list[int]:
 
 def register(subparsers) -> dict:
     """Add ``train`` and ``train-bench``; returns their handlers."""
+    from ..request.flags import add_model_flags
+    from ..request.train import TrainRequest
+
     p = subparsers.add_parser("train", help="train DP3 on a contract dataset (checkpoints, loss curve, run.json)")
     p.add_argument("dataset", help="contract dataset (zarr directory)")
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--preset", choices=["simple_dp3", "dp3"], default="simple_dp3")
-    p.add_argument("--epochs", type=int, default=100)
-    p.add_argument("--batch-size", type=int, default=128, help="DP3 uses 128")
+    p.set_defaults(request_flags=add_model_flags(p, TrainRequest))
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--describe", metavar="SPEC.yaml", help="description of a source without the attribute")
     p.add_argument("--val-ratio", type=float, default=0.0, help="fraction of episodes held out for validation")
-    p.add_argument("--num-points", type=int, help="subsample each frame's cloud to this many points")
     p.add_argument("--episodes", type=_ints, metavar="I,J,...", help="train on these episodes only")
     p.add_argument("--checkpoint-every", type=int, metavar="EPOCHS", help="default: about 10 per run")
     p.add_argument("--keep-checkpoints", type=int, default=2)
@@ -49,21 +48,30 @@ def register(subparsers) -> dict:
 
 
 def cmd_train(args) -> int:
+    from pydantic import ValidationError
+
+    from ..request import one_line
+    from ..request.flags import values_from_args
+    from ..request.train import TrainRequest
     from .trainer import train
 
+    try:
+        req = TrainRequest.model_validate(values_from_args(args, args.request_flags))
+    except ValidationError as e:
+        raise ValueError(one_line(e)) from None
     r = train(
         args.dataset,
         args.out,
-        preset=args.preset,
-        epochs=args.epochs,
-        batch_size=args.batch_size,
+        preset=req.preset,
+        epochs=req.epochs,
+        batch_size=req.batch_size,
         device=args.device,
-        seed=args.seed,
+        seed=req.seed,
         describe=args.describe,
         progress=not args.no_progress,
         resume=args.resume,
         val_ratio=args.val_ratio,
-        num_points=args.num_points,
+        num_points=req.num_points,
         episodes=args.episodes,
         checkpoint_every=args.checkpoint_every,
         keep_checkpoints=args.keep_checkpoints,

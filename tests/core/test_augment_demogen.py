@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import zarr
 from dockanywhere.core import frames
+from dockanywhere.core.augment import robot_config_from_attrs
 from dockanywhere.core.cli import main
 from dockanywhere.core.dataset import load_description, open_dataset
-from dockanywhere.core.pipeline import robot_config_from_attrs
 from dockanywhere.core.robot import RobotModel
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dockanywhere.core.augment import AugmentConfig, AugmentError, augment
 from dockanywhere.core.dataset import load_description, open_dataset
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.parsing.parse import ParseConfig
 from dockanywhere.core.parsing.segments import SegmentConfig
-from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment
 from dockanywhere.core.vocabulary import RefusalReason
 
 DEMOGEN = Path(__file__).resolve().parents[2] / "data" / "demogen"
@@ -20,7 +20,7 @@ SPECS = Path(__file__).resolve().parents[1] / "data" / "demogen"
 def test_docks_out_of_reach_are_refused_and_nothing_is_written(tmp_path):
     src = open_dataset(DEMOGEN / "egg.zarr", load_description(SPECS / "egg.yaml"))
     cfg = AugmentConfig(docks=((4.0, 0.0, 0.0), (0.0, -3.0, 1.0)))  # metres from the table
-    rep = augment(src, tmp_path / "o.zarr", cfg, progress=False, allow_empty=True)
+    rep = augment(src, tmp_path / "o.zarr", cfg, progress=False, allow_empty=True).to_json()
     assert rep["episodes"] == [] and rep["output"] is None
     assert {r["reason"] for r in rep["rejected"]} == {RefusalReason.REACHABILITY}
     assert len(rep["rejected"]) == 2 * src.num_episodes
@@ -34,7 +34,7 @@ def test_an_episode_near_its_target_throughout_keeps_all_but_its_first_frame(tmp
     src = open_dataset(DEMOGEN / "egg.zarr", load_description(SPECS / "egg.yaml"))
     # a 1.9 m threshold puts every frame near the target: one skill, after a one-frame leading motion
     cfg = AugmentConfig(sample=SampleSpec(count=2), parse=ParseConfig(segments=SegmentConfig(threshold=1.9)))
-    rep = augment(src, tmp_path / "o.zarr", cfg, progress=False)
+    rep = augment(src, tmp_path / "o.zarr", cfg, progress=False).to_json()
     for s in rep["source_episodes"]:
         assert [(x["kind"], x["source"]) for x in s["segments"]] == [("motion", [0, 1]), ("skill", [1, s["frames"]])]
     assert len(rep["episodes"]) == 2 * src.num_episodes, rep["rejected"][:3]
@@ -64,7 +64,7 @@ def test_placements_are_refused_for_an_episode_that_hides_an_object(tmp_path):
                 labels[:, cup] = np.where(labels[:, cup] == 3, 4, labels[:, cup])
             w.add_episode(**ep.written(point_label=labels))
     cfg = AugmentConfig(sample=SampleSpec(count=1), placements=PlacementSpec(count=1, xy_m=0.02, yaw_deg=10))
-    rep = augment(open_dataset(labelled), tmp_path / "o.zarr", cfg, progress=False, allow_empty=True)
+    rep = augment(open_dataset(labelled), tmp_path / "o.zarr", cfg, progress=False, allow_empty=True).to_json()
     whole = {r["source_episode"]: r for r in rep["rejected"] if r["dock"] is None}
     hidden = set(range(src.num_episodes - 1))
     assert set(whole) >= hidden, rep["rejected"]

@@ -110,7 +110,7 @@ def test_unreachable_dock_list_gives_no_output(tmp_path):
     [
         (["--dock=1,2"], "x,y,yaw"),
         (["--dock=nan,0,0"], "finite"),
-        (["--docks", "0"], "count"),
+        (["--docks", "0"], "--docks: Input should be greater than or equal to 1"),
     ],
 )
 def test_bad_dock_arguments(tmp_path, flags, needle):

@@ -9,9 +9,9 @@ import sys
 from pathlib import Path
 
 from dockanywhere.core import compiled
+from dockanywhere.core.augment import AugmentConfig, augment
 from dockanywhere.core.dataset import open_dataset
 from dockanywhere.core.docks.proposals import SampleSpec
-from dockanywhere.core.pipeline import AugmentConfig, augment
 from numba.core.registry import CPUDispatcher
 
 CORE = Path(compiled.__file__).parent
@@ -51,6 +51,6 @@ def test_a_job_after_the_warm_up_compiles_nothing_new(tmp_path):
     flower = ROOT / "data" / "demogen" / "flower.zarr"
     source = open_dataset(flower, ROOT / "tests" / "data" / "demogen" / "flower.yaml")
     report = augment(source, tmp_path / "out.zarr", AugmentConfig(sample=SampleSpec(count=2, seed=0)), progress=False)
-    assert report["episodes"]
+    assert report.episodes
     after = {k: set(d.signatures) for k, d in kernels().items()}
     assert {k: s - before[k] for k, s in after.items() if s - before[k]} == {}

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
+from dockanywhere.core.augment import AugmentConfig, AugmentError, augment
 from dockanywhere.core.dataset import load_description, open_dataset
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.merge import merge_parts, merge_reports
-from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment
 from dockanywhere.core.report import AugmentReport
 
 DEMOGEN = Path(__file__).resolve().parents[2] / "data" / "demogen"
@@ -25,12 +25,12 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
 def test_parts_merge_to_the_whole_run(tmp_path: Path) -> None:
     src = open_dataset(DEMOGEN / "mug.zarr", load_description(SPECS / "mug.yaml"))
     cfg = AugmentConfig(sample=SampleSpec(count=2, seed=3))
-    whole = augment(src, tmp_path / "whole.zarr", cfg, progress=False)
+    whole = augment(src, tmp_path / "whole.zarr", cfg, progress=False).to_json()
     parts = []
     for i in range(src.num_episodes):
         part_cfg = AugmentConfig(sample=cfg.sample, episodes=(i,))
         rep = augment(src, tmp_path / f"part{i}.zarr", part_cfg, progress=False, allow_empty=True)
-        parts.append((rep["output"], rep))
+        parts.append((rep.output, rep))
     merged = merge_parts(parts, tmp_path / "merged.zarr")
     a, b = _arrays(tmp_path / "whole.zarr"), _arrays(tmp_path / "merged.zarr")
     assert a.keys() == b.keys()
@@ -48,8 +48,8 @@ def test_parts_merge_to_the_whole_run(tmp_path: Path) -> None:
 def test_process_pool_gives_the_same_dataset(tmp_path: Path) -> None:
     src = open_dataset(DEMOGEN / "flower.zarr", load_description(SPECS / "flower.yaml"))
     cfg = AugmentConfig(sample=SampleSpec(count=3, seed=1))
-    one = augment(src, tmp_path / "one.zarr", cfg, progress=False)
-    two = augment(src, tmp_path / "two.zarr", cfg, progress=False, workers=2)
+    one = augment(src, tmp_path / "one.zarr", cfg, progress=False).to_json()
+    two = augment(src, tmp_path / "two.zarr", cfg, progress=False, workers=2).to_json()
     assert two["workers"] == 2 and one["workers"] == 1
     a, b = _arrays(tmp_path / "one.zarr"), _arrays(tmp_path / "two.zarr")
     for k in a:
@@ -61,7 +61,7 @@ def test_process_pool_gives_the_same_dataset(tmp_path: Path) -> None:
 def test_empty_parts_are_reported_not_written(tmp_path: Path) -> None:
     src = open_dataset(DEMOGEN / "mug.zarr", load_description(SPECS / "mug.yaml"))
     far = AugmentConfig(docks=((3.0, 3.0, 0.0),), episodes=(0,))  # 4 m away: nothing is reachable
-    rep = augment(src, tmp_path / "p.zarr", far, progress=False, allow_empty=True)
+    rep = augment(src, tmp_path / "p.zarr", far, progress=False, allow_empty=True).to_json()
     assert rep["output"] is None and rep["episodes"] == [] and rep["rejected"][0]["reason"] == "reachability"
     assert not (tmp_path / "p.zarr").exists() and list(tmp_path.iterdir()) == []
     with pytest.raises(AugmentError, match="no dock was accepted"):

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dockanywhere.core.augment import AugmentConfig, EpisodeAugmenter, robot_config_from_attrs
 from dockanywhere.core.dataset import load_description, open_dataset
 from dockanywhere.core.docks.proposals import SampleSpec
-from dockanywhere.core.pipeline import AugmentConfig, EpisodeAugmenter, Timer, robot_config_from_attrs
 from dockanywhere.core.robot import CollisionChecker, RobotModel
+from dockanywhere.core.timing import Timer
 
 DEMOGEN = Path(__file__).resolve().parents[2] / "data" / "demogen"
 SPECS = Path(__file__).resolve().parents[1] / "data" / "demogen"

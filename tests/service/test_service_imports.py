@@ -13,7 +13,7 @@ HEAVY = (
     "mani_skill",
     "sapien",
     "dockanywhere.worker",
-    "dockanywhere.core.pipeline",
+    "dockanywhere.core.augment",
     "dockanywhere.core.robot",
 )
 

@@ -26,6 +26,8 @@ def test_defaults(tmp_path: Path):
     assert (s.max_upload_bytes, s.max_unzipped_bytes, s.max_zip_entries) == (2 * GiB, 8 * GiB, 200_000)
     assert (s.s3_multipart_threshold_bytes, s.s3_multipart_chunk_bytes) == (8 * MiB, 8 * MiB)
     assert (s.presign_expiry_s, s.job_soft_time_limit_s, s.broker_visibility_timeout_s) == (3600, 3600, 3600)
+    # the fault tests run these at a fifth (tests/service/api/conftest.py, QUICK_RECOVERY)
+    assert (s.heartbeat_interval_s, s.heartbeat_stale_s, s.reaper_interval_s) == (5.0, 30.0, 5.0)
     assert s.resolved_storage_url() == f"file://{tmp_path}/store"
     assert s.resolved_database_url() == f"sqlite:///{tmp_path}/dockanywhere.db"
     assert Settings().data_dir == Path.home() / ".dockanywhere"
@@ -108,7 +110,7 @@ def test_accepted_urls():
 
 
 def test_serve_prints_the_bad_setting_in_one_line(monkeypatch, capsys):
-    from dockanywhere.service.cli import main
+    from dockanywhere.core.cli import main
     from dockanywhere.service.settings import get_settings
 
     monkeypatch.setenv("DOCKANYWHERE_HEARTBEAT_STALE_S", "1")

@@ -20,14 +20,15 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 from dockanywhere.core.atomic import write_json_atomic
+from dockanywhere.core.augment import augment, augment_validated
 from dockanywhere.core.dataset import open_dataset
 from dockanywhere.core.merge import merge_parts
-from dockanywhere.core.pipeline import augment
 from dockanywhere.core.report import parse_report
-from dockanywhere.core.request import augment_config_from_request, validation_from_request
+from dockanywhere.core.request import AugmentRequest
 from dockanywhere.core.viz.dock_map import plot_dock_map
 from dockanywhere.service import keys
 from dockanywhere.service.queue import (
@@ -130,57 +131,33 @@ def _publish_part(ctx: WorkerContext, job, part: int, lease: Lease) -> None:
 def _compute_part(ctx: WorkerContext, job, part: int, lease: Lease, stage: Path) -> None:
     src_path, desc = ctx.source_dataset(job.params["dataset_id"])
     source = open_dataset(src_path, desc, **ctx.dataset_limits)
-    request = dict(job.params["request"]) | {"episodes": [_episodes(job)[part]]}
-    cfg = augment_config_from_request(request)
-    validation = _validation(request, src_path)
-    aug_share = (0.0, 1.0) if validation is None else (0.0, AUGMENT_SHARE)
+    request = AugmentRequest.model_validate(job.params["request"] | {"episodes": [_episodes(job)[part]]})
+    cfg = request.to_config()
+    validation = request.validation(src_path)
     stage.mkdir(parents=True)
     with ctx.scratch() as tmp:
         out = Path(tmp) / "part.zarr"
-        report = augment(
-            source,
-            out,
-            cfg,
-            progress=False,
-            allow_empty=True,
-            on_progress=_part_progress(ctx, job, part, lease, aug_share),
-        )
-        if validation is not None and parse_report(report).output is not None:
-            out, report = _validate(ctx, job, part, lease, validation.task, out, report)
-        if parse_report(report).output is not None:
+        if validation is None:
+            whole = _part_progress(ctx, job, part, lease)
+            report = augment(source, out, cfg, progress=False, allow_empty=True, on_progress=whole)
+        else:
+            # each part replays its own episodes, so the workers validate in parallel and assemble merges
+            split = _validated_progress(ctx, job, part, lease)
+            report = augment_validated(
+                source, out, cfg, validation.task, progress=False, allow_empty=True, on_progress=split
+            )
+        if report.output is not None:
             zip_directory(out, stage / "part.zip")
-    write_json_atomic(stage / "report.json", report)
+    write_json_atomic(stage / "report.json", report.to_json())
     log.info("job %s: augmented part %d", job.id, part)
 
 
-def _validation(request: dict, src_path: Path):
-    """The request's SimValidation or None, checked before the augmentation's minutes are spent."""
-    validation = validation_from_request(request, src_path)
-    if validation is not None:
-        from dockanywhere.core.sim.validate import require_simulator  # imports no simulator
-
-        require_simulator()
-    return validation
-
-
-def _validate(
-    ctx: WorkerContext, job, part: int, lease: Lease, task: str, out: Path, report: dict
-) -> tuple[Path, dict]:
-    """Replay the part's episodes in ``task``; the dataset of the successes (beside ``out``) and its report.
-    Each part validates its own episodes, so the workers replay in parallel and assemble merges."""
-    from dockanywhere.core.sim.validate import keep_successes  # the simulator loads only for validated jobs
-
-    kept = out.with_name("validated.zarr")
-    report = keep_successes(
-        out,
-        report,
-        task,
-        kept,
-        progress=False,
-        allow_empty=True,
-        on_progress=_part_progress(ctx, job, part, lease, (AUGMENT_SHARE, 1.0)),
-    )
-    return kept, report
+def _validated_progress(ctx: WorkerContext, job, part: int, lease: Lease) -> Callable[[float, str], None]:
+    """A validated part's progress: its augmentation the first ``AUGMENT_SHARE`` of the part, the replay
+    in the simulator (stage ``"simulate"``) the rest."""
+    augmenting = _part_progress(ctx, job, part, lease, (0.0, AUGMENT_SHARE))
+    replaying = _part_progress(ctx, job, part, lease, (AUGMENT_SHARE, 1.0))
+    return lambda fraction, stage: (replaying if stage == "simulate" else augmenting)(fraction, stage)
 
 
 def _read_json(ctx: WorkerContext, key: str) -> dict:

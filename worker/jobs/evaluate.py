@@ -32,7 +32,7 @@ def _checkpoint(ctx: WorkerContext, train_job_id: str) -> Path:
 
 def _compute(ctx: WorkerContext, job, lease: Lease) -> None:
     from dockanywhere.core.sim.dp3_policy import dp3_factory  # the simulator loads only for evaluate jobs
-    from dockanywhere.core.sim.evaluate import evaluate
+    from dockanywhere.core.sim.evaluate import EvalPlan, ObsSpec, evaluate
     from dockanywhere.core.viz.episode_view import view_episode
 
     claim(ctx, job.id)
@@ -54,19 +54,16 @@ def _compute(ctx: WorkerContext, job, lease: Lease) -> None:
         tmp = Path(tmp)
         table = evaluate(
             factory,
-            p["task"],
-            p["docks"],
-            p["episodes"],
-            p["seed"],
-            attrs=attrs,
-            num_points=n,
+            EvalPlan.at_docks(p["task"], p["docks"], p["episodes"], p["seed"]),
+            ObsSpec(attrs, num_points=n),
             on_episode=on_episode,
             record_rollout=tmp / "rollout.zarr",
         )
-        table["rollout"].pop("path", None)  # a scratch folder of the worker's
         view_episode(tmp / "rollout.zarr", 0, tmp / "rollout.html")
         ctx.store.put_file(keys.artifact(job.id, keys.VIEWER_ROLLOUT), tmp / "rollout.html")
-        write_json_atomic(tmp / keys.ARTIFACT_RESULTS, table, indent=1)
+        # the rollout's path is a scratch folder of the worker's
+        results = table.model_dump(mode="json", exclude={"rollout": {"path"}})
+        write_json_atomic(tmp / keys.ARTIFACT_RESULTS, results, indent=1)
         # results.json last: it marks the set complete
         ctx.store.put_file(keys.artifact(job.id, keys.ARTIFACT_RESULTS), tmp / keys.ARTIFACT_RESULTS)
 

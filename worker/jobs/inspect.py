@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dockanywhere.core.dataset import open_dataset
-from dockanywhere.core.inspect import inspect_dataset
+from dockanywhere.core.inspection import inspect_dataset
 
 from ..context import WorkerContext
 

@@ -82,7 +82,7 @@ def create_augment_job(body: AugmentJobCreate, state: StateDep, owner: OwnerDep)
             f"this request asks for {outputs} output episodes ({parts} source episodes x "
             f"{outputs // parts} docks); the limit per request is {state.settings.max_outputs_per_request}"
         )
-    return _accept(state, owner, JobKind.AUGMENT, {"dataset_id": ds.id, "request": body.core_request()}, parts)
+    return _accept(state, owner, JobKind.AUGMENT, {"dataset_id": ds.id, "request": body.request_json()}, parts)
 
 
 @router.post(

@@ -190,3 +190,17 @@ def test_optional_key_consistency(tmp_path: Path) -> None:
         w.add_episode(pc, st, ac, base_pose=np.zeros(3), joint_pos=np.zeros((5, 7)))
         w.add_episode(pc, st, ac, base_pose=np.zeros(3))
     assert _leftovers(tmp_path) == []
+
+
+def test_the_same_episodes_give_the_same_bytes(tmp_path: Path) -> None:
+    # a last chunk that is mostly padding is where threaded Blosc used to vary from run to run
+    rng = np.random.default_rng(0)
+    pc = np.round(rng.uniform(-1, 1, (130, 1024, 6)), 2).astype(np.float32)
+    st = rng.uniform(-1, 1, (130, 7)).astype(np.float32)
+    files = []
+    for run in range(4):
+        out = tmp_path / f"out{run}.zarr"
+        with DatasetWriter(out, ATTRS) as w:
+            w.add_episode(pc, st, st, base_pose=np.zeros(3))
+        files.append({p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()})
+    assert all(f == files[0] for f in files[1:])

@@ -10,13 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from dockanywhere.core.augment import AugmentConfig, EpisodeAugmenter, robot_config_from_attrs
 from dockanywhere.core.cli import main
 from dockanywhere.core.dataset import DatasetWriter, load_description, open_dataset
 from dockanywhere.core.docks.calibration import Calibration
 from dockanywhere.core.docks.feasibility import Infeasible
-from dockanywhere.core.pipeline import AugmentConfig, EpisodeAugmenter, Timer, robot_config_from_attrs
 from dockanywhere.core.robot import CollisionChecker, RobotModel
 from dockanywhere.core.synthesis.actions import ActionConfig, generate_actions
+from dockanywhere.core.timing import Timer
 from dockanywhere.core.vocabulary import CheckOutcome, OwnDockCheck, RefusalReason
 
 ROOT = Path(__file__).resolve().parents[3]

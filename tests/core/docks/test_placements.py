@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from dockanywhere.core import frames
@@ -13,8 +15,9 @@ from dockanywhere.core.docks.placements import (
     parse_placement,
     placement_proposals,
 )
-from dockanywhere.core.request import placements_from_request
+from dockanywhere.core.request import AugmentRequest, one_line
 from dockanywhere.core.vocabulary import RefusalReason
+from pydantic import ValidationError
 
 
 def test_parse_placement_reads_several_objects():
@@ -93,20 +96,25 @@ def test_placement_onto_another_object_is_refused_with_a_reason():
         check_placement(pts, labels, [2, 3], names, off, 0.005)
 
 
+def _placements(p, seed: int = 0):
+    return AugmentRequest.model_validate({"sample": {"count": 1}, "seed": seed, "placements": p}).to_config().placements
+
+
 def test_request_placements_name_the_bad_field():
-    assert placements_from_request(None, 0).active is False
-    spec = placements_from_request({"count": 2, "xy_m": 0.1}, 3)
+    assert _placements(None).active is False
+    spec = _placements({"count": 2, "xy_m": 0.1}, 3)
     assert (spec.count, spec.xy_m, spec.seed) == (2, 0.1, 3)
-    assert placements_from_request([{"cube": [0.01, 0, 0]}, "cube=0,0.02,0"], 0).explicit == (
+    assert _placements([{"cube": [0.01, 0, 0]}, {"cube": [0, 0.02, 0]}]).explicit == (
         {"cube": (0.01, 0.0, 0.0)},
         {"cube": (0.0, 0.02, 0.0)},
     )
     for bad, match in (
-        ({"xy_m": 0.1}, "'count' is required"),
-        ({"count": 1, "radius": 1}, "unknown field"),
-        ([{"cube": [1, 2]}], r"placements\[0\].cube"),
-        ({"count": 1, "yaw_deg": 400}, "yaw_deg"),
-        ([], "explicit list is empty"),
+        ({"xy_m": 0.1}, "placements.sampled.count: Field required"),
+        ({"count": 1, "radius": 1}, "placements.sampled.radius: Extra inputs"),
+        ([{"cube": [1, 2]}], r"placements\.explicit\.0\.cube"),
+        ({"count": 1, "yaw_deg": 400}, "placements.sampled.yaw_deg: Input should be less than or equal to 180"),
+        ([], "placements.explicit: List should have at least 1 item"),
     ):
-        with pytest.raises(ValueError, match=match):
-            placements_from_request(bad, 0)
+        with pytest.raises(ValidationError) as e:
+            _placements(bad)
+        assert re.match(match, one_line(e.value)), one_line(e.value)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("mani_skill", reason="the simulator is installed by scripts/setup_sim.sh")
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 
 ROW_KEYS = {
     "task",

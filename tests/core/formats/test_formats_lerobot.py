@@ -15,13 +15,13 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 import zarr
+from dockanywhere.core.augment import AugmentConfig, augment
 from dockanywhere.core.dataset import DatasetWriter, ObjectSpec, open_dataset
 from dockanywhere.core.docks.placements import PlacementSpec
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.formats.lerobot import EPISODE_ATTRIBUTE, default_task, export_lerobot
 from dockanywhere.core.formats.lerobot_stats import QUANTILE_KEYS, QUANTILES, STAT_KEYS, DatasetStats
 from dockanywhere.core.parsing.parse import ParseConfig, parse_episode
-from dockanywhere.core.pipeline import AugmentConfig, augment
 from dockanywhere.core.sim.record import SIM_ATTR
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -213,7 +213,7 @@ def placed(tmp_path_factory) -> Path:
             ep = src.episode(i)
             w.add_episode(**ep.written(point_label=parse_episode(ep, src.attrs, ParseConfig()).masks.labels))
     cfg = AugmentConfig(sample=SampleSpec(count=1), placements=PlacementSpec(count=1, xy_m=0.02, yaw_deg=10))
-    report = augment(open_dataset(root / "mug_labelled.zarr"), root / "mug_placed.zarr", cfg, progress=False)
+    report = augment(open_dataset(root / "mug_labelled.zarr"), root / "mug_placed.zarr", cfg, progress=False).to_json()
     assert "warnings" not in report  # the listed task is no extension
     return root / "mug_placed.zarr"
 

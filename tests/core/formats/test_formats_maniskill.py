@@ -19,9 +19,9 @@ pytest.importorskip("mani_skill")
 
 import h5py  # noqa: E402
 from dockanywhere.core import frames  # noqa: E402
+from dockanywhere.core.augment import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.dataset import open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.control import action_rows, pd_ee_pose_target, sim_action  # noqa: E402
 from dockanywhere.core.sim.envs import OBS_RGB, base_pose, camera_params, make_env, reset, task_spec  # noqa: E402
 from dockanywhere.core.sim.expert import ScriptedExpert  # noqa: E402
@@ -29,7 +29,7 @@ from dockanywhere.core.sim.observe import contract_attrs  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 TASK = "PickCube-v1"
 # the independent checker lives outside the project, beside it when present
 CHECKER = Path(__file__).resolve().parents[4] / "shared" / "tools" / "check_dataset.py"
@@ -114,7 +114,7 @@ def test_round_trip_augment_and_replay(imported, tmp_path) -> None:
     out = tmp_path / "aug.zarr"
     report = augment(
         src, out, AugmentConfig(sample=SampleSpec(count=2), actions=ActionConfig(scale_frames=True)), progress=False
-    )
+    ).to_json()
     assert len(report["episodes"]) >= 1 and "warnings" not in report
     assert open_dataset(out).attrs.task == TASK
     rep = replay(out, TASK, tmp_path / "replay.json", reference=None)

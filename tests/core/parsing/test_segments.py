@@ -55,9 +55,9 @@ def test_an_episode_that_starts_near_its_target_gets_a_leading_motion(tmp_path):
     """Mug's demos cut to start inside their first skill (frame 6 of the skill from 5): frame 0
     becomes a one-frame leading motion, said in the notes, and the trimmed demos augment to new
     docks with that motion grown, their skills verbatim."""
+    from dockanywhere.core.augment import AugmentConfig, augment
     from dockanywhere.core.dataset import DatasetWriter
     from dockanywhere.core.docks.proposals import SampleSpec
-    from dockanywhere.core.pipeline import AugmentConfig, augment
 
     src = open_dataset(DEMOGEN / "mug.zarr", load_description(SPECS / "mug.yaml"))
     trimmed = tmp_path / "trimmed.zarr"
@@ -75,7 +75,9 @@ def test_an_episode_that_starts_near_its_target_gets_a_leading_motion(tmp_path):
         p = parse_episode(short.episode(i), short.attrs, ParseConfig())
         assert [(s.kind, s.start) for s in p.segments[:2]] == [("motion", 0), ("skill", 1)], p.segments
         assert any("one-frame leading motion" in n for n in p.notes), p.notes
-    report = augment(short, tmp_path / "aug.zarr", AugmentConfig(sample=SampleSpec(count=2, seed=0)), progress=False)
+    report = augment(
+        short, tmp_path / "aug.zarr", AugmentConfig(sample=SampleSpec(count=2, seed=0)), progress=False
+    ).to_json()
     assert len(report["episodes"]) == 2 * short.num_episodes, report["rejected"][:3]
     aug = open_dataset(tmp_path / "aug.zarr")
     for k, e in enumerate(report["episodes"]):

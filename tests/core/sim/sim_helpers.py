@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from dockanywhere.core.dataset import Episode
 
@@ -13,13 +11,3 @@ def shifted_actions(ep: Episode, shift) -> np.ndarray:
     action = ep.action.copy()
     action[:, :3] += np.asarray(shift, dtype=np.float32)
     return action
-
-
-def record_pick_cube(out: Path, episodes: int = 2, seed: int = 0) -> Path:
-    """``dockanywhere sim record --task PickCube-v1 --episodes N --seed S --out OUT`` (the scripted
-    expert, rendered: about a minute for two episodes); returns ``out``."""
-    from dockanywhere.core.cli import main
-
-    args = ["sim", "record", "--task", "PickCube-v1", "--episodes", str(episodes), "--seed", str(seed)]
-    assert main([*args, "--out", str(out)]) == 0
-    return out

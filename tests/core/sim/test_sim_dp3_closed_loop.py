@@ -16,11 +16,11 @@ from dockanywhere.core.dataset import open_dataset  # noqa: E402
 from dockanywhere.core.policies.dp3.configuration import CPU_OVERRIDES  # noqa: E402
 from dockanywhere.core.sim.dp3_policy import dp3_factory  # noqa: E402
 from dockanywhere.core.sim.envs import NOMINAL_DOCK, make_env  # noqa: E402
-from dockanywhere.core.sim.evaluate import evaluate  # noqa: E402
+from dockanywhere.core.sim.evaluate import EvalPlan, ObsSpec, evaluate  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.training import train  # noqa: E402
 
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 TASK = "PickCube-v1"
 
 
@@ -44,8 +44,9 @@ def test_memorised_episode_succeeds_closed_loop(tmp_path):
             config_overrides=overrides,
         )
         factory, attrs, n = dp3_factory(tmp_path / "run")
-        table = evaluate(factory, TASK, [NOMINAL_DOCK], 1, seed, attrs=attrs, num_points=n, env=env)
+        plan = EvalPlan.at_docks(TASK, [NOMINAL_DOCK], 1, seed)
+        table = evaluate(factory, plan, ObsSpec(attrs, num_points=n), env=env)
     finally:
         env.close()
     assert n == src.num_points == 1024  # observed as recorded; the policy draws its 256 itself
-    assert table["overall"]["success"] == 1, table
+    assert table.overall.success == 1, table

@@ -22,8 +22,7 @@ from dockanywhere.core.sim.envs import (  # noqa: E402
 )
 from dockanywhere.core.sim.observe import Workspace, full_cloud, label_lut  # noqa: E402
 
-# numpy 2 deprecation notices from sapien / mani-skill internals, once per step
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 ROTATED = (-0.55, 0.12, 0.45)
 
 

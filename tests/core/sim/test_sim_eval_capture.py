@@ -24,12 +24,13 @@ from dockanywhere.core.sim.evaluate import (  # noqa: E402
     CAPTURE_READ,
     ChunkPolicy,
     EpisodeContext,
+    EvalPlan,
+    ObsSpec,
     evaluate,
 )
 from dockanywhere.core.sim.expert import OPEN  # noqa: E402
 from dockanywhere.core.sim.observe import contract_attrs  # noqa: E402
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 TASK = "PickCube-v1"
 CHUNK, HISTORY = 8, 2
 TINY = dict(
@@ -117,11 +118,9 @@ def _both_ways(env, monkeypatch, factory, seeds, max_steps):
     for capture in (CAPTURE_EVERY, CAPTURE_READ):
         with monkeypatch.context() as m:
             spy = Spy(env, m)
-            table = evaluate(
-                factory, TASK, [NOMINAL_DOCK], 0, 0, env_seeds=seeds, max_steps=max_steps, env=env, capture=capture
-            )
-        table.pop("seconds")
-        out[capture] = (table, spy)
+            plan = EvalPlan.from_cases(TASK, {NOMINAL_DOCK: seeds}, max_steps=max_steps)
+            table = evaluate(factory, plan, ObsSpec(capture=capture), env=env)
+        out[capture] = (table.model_dump(mode="json", exclude={"seconds"}), spy)
     return out
 
 

@@ -8,18 +8,18 @@ import pytest
 
 pytest.importorskip("mani_skill")
 
+from dockanywhere.core.augment import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.dataset import open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
 from dockanywhere.core.parsing.parse import ParseConfig, parse_episode  # noqa: E402
 from dockanywhere.core.parsing.segments import gripper_events  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.expert import STYLES  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 from dockanywhere.core.vocabulary import SegmentKind  # noqa: E402
 
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 TASKS = ("PickCube-v1", "StackCube-v1")
 EPISODES = 3
 
@@ -77,7 +77,7 @@ def test_continuous_approach_augments_to_the_requested_docks(recorded, tmp_path)
     _, out = recorded
     src = open_dataset(out["continuous"])
     cfg = AugmentConfig(sample=SampleSpec(count=8, seed=0))
-    report = augment(src, tmp_path / "aug.zarr", cfg, progress=False)
+    report = augment(src, tmp_path / "aug.zarr", cfg, progress=False).to_json()
     requested = 8 * src.num_episodes
     assert len(report["episodes"]) >= 0.95 * requested, report["rejected"][:5]
 
@@ -91,7 +91,7 @@ def test_every_style_augments_with_scaled_frames(recorded, style, tmp_path):
     src = open_dataset(out[style])
     cfg = AugmentConfig(sample=SampleSpec(count=4, seed=0), actions=ActionConfig(scale_frames=True))
     out_path = tmp_path / "aug.zarr"
-    report = augment(src, out_path, cfg, progress=False, allow_empty=True)
+    report = augment(src, out_path, cfg, progress=False, allow_empty=True).to_json()
     jumps = [r["detail"] for r in report["rejected"] if "would jump" in r["detail"]]
     assert not jumps, (task, style, jumps[:3])
     whole = {r["source_episode"] for r in report["rejected"] if r["dock"] is None}
@@ -115,7 +115,7 @@ def test_visibility_compares_the_same_source_frame_at_both_docks(tmp_path):
         env.close()
     src = open_dataset(tmp_path / "src.zarr")
     cfg = AugmentConfig(sample=SampleSpec(count=2, seed=0, budget=20), actions=ActionConfig(scale_frames=True))
-    report = augment(src, tmp_path / "aug.zarr", cfg, progress=False, allow_empty=True)
+    report = augment(src, tmp_path / "aug.zarr", cfg, progress=False, allow_empty=True).to_json()
     assert len(report["episodes"]) == 2, [r["detail"] for r in report["rejected"]][:5]
     for ep in report["episodes"]:
         vis = ep["checks"]["visibility"]

@@ -13,15 +13,13 @@ pytest.importorskip("mani_skill")
 
 from dockanywhere.core.cli import main  # noqa: E402
 from dockanywhere.core.dataset import open_dataset  # noqa: E402
-from sim_helpers import record_pick_cube  # noqa: E402
 
-# numpy 2 deprecation notices from sapien / mani-skill internals, once per step
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> Path:
-    return record_pick_cube(tmp_path_factory.mktemp("rec") / "pick.zarr")
+def recorded(pick_cube) -> Path:
+    return pick_cube.path
 
 
 def test_a_recorded_source_is_accepted_at_its_own_dock(recorded, tmp_path):

@@ -11,16 +11,16 @@ import pytest
 
 pytest.importorskip("mani_skill")
 
+from dockanywhere.core.augment import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.dataset import copy_dataset, open_dataset  # noqa: E402
 from dockanywhere.core.docks.placements import PlacementSpec  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 from dockanywhere.core.vocabulary import RefusalReason  # noqa: E402
 
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 DOCK = (-0.64, -0.05, -0.1)
 MOVE = {"cube": (0.05, -0.04, 0.6)}
 
@@ -36,13 +36,13 @@ def _record(task: str, n: int, folder: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def pick(tmp_path_factory) -> tuple[Path, Path, dict]:
+def pick(pick_cube, tmp_path_factory) -> tuple[Path, Path, dict]:
     folder = tmp_path_factory.mktemp("pick")
-    src = _record("PickCube-v1", 2, folder)
+    src = pick_cube.path
     cfg = AugmentConfig(
         docks=(DOCK,), placements=PlacementSpec(explicit=(MOVE,)), actions=ActionConfig(scale_frames=True)
     )
-    report = augment(open_dataset(src), folder / "aug.zarr", cfg, progress=False)
+    report = augment(open_dataset(src), folder / "aug.zarr", cfg, progress=False).to_json()
     assert len(report["episodes"]) == 2, report["rejected"]
     return src, folder / "aug.zarr", report
 
@@ -90,7 +90,7 @@ def test_stacking_placement_onto_the_other_cube_is_refused(tmp_path):
     cfg = AugmentConfig(
         docks=(DOCK,), placements=PlacementSpec(explicit=(onto,)), actions=ActionConfig(scale_frames=True)
     )
-    report = augment(ds, tmp_path / "out.zarr", cfg, progress=False, allow_empty=True)
+    report = augment(ds, tmp_path / "out.zarr", cfg, progress=False, allow_empty=True).to_json()
     assert report["output"] is None
     (refusal,) = report["rejected"]
     assert refusal["reason"] == RefusalReason.PLACEMENT and "cubeA would overlap cubeB" in refusal["detail"]
@@ -98,23 +98,12 @@ def test_stacking_placement_onto_the_other_cube_is_refused(tmp_path):
 
 
 def test_replay_policy_evaluation_rebuilds_the_moved_objects(pick):
-    from dockanywhere.core.sim.evaluate import ReplayPolicy, dataset_case_objects, dataset_cases, evaluate
+    from dockanywhere.core.sim.evaluate import EvalPlan, ObsSpec, ReplayPolicy, evaluate
 
     _, out, _ = pick
     src = open_dataset(out)
-    cases = dataset_cases(src)
-    table = evaluate(
-        ReplayPolicy.factory(src),
-        "PickCube-v1",
-        list(cases),
-        0,
-        0,
-        cases=cases,
-        attrs=src.attrs,
-        num_points=src.num_points,
-        case_objects=dataset_case_objects(src),
-    )
-    assert table["overall"]["success"] == table["overall"]["episodes"] == 2
+    table = evaluate(ReplayPolicy.factory(src), EvalPlan.from_dataset("PickCube-v1", src), ObsSpec.of_dataset(src))
+    assert table.overall.success == table.overall.episodes == 2
 
 
 @pytest.mark.parametrize("task", ["PickCube-v1", "StackCube-v1"])

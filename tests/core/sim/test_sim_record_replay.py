@@ -17,19 +17,25 @@ import pytest
 
 pytest.importorskip("mani_skill")
 
+from dockanywhere.core.augment import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.dataset import copy_dataset, open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
-from dockanywhere.core.sim.evaluate import ReplayPolicy, ScriptedPolicy, dataset_cases, evaluate  # noqa: E402
+from dockanywhere.core.sim.evaluate import (  # noqa: E402
+    EvalPlan,
+    ObsSpec,
+    ReplayPolicy,
+    ScriptedPolicy,
+    dataset_cases,
+    evaluate,
+)
 from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 from dockanywhere.core.viz.episode_view import view_episode  # noqa: E402
 from sim_helpers import shifted_actions  # noqa: E402
 
-# numpy 2 deprecation notices from sapien / mani-skill internals, once per step
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 TASK = "PickCube-v1"
 SHARED = Path(os.environ.get("DOCKANYWHERE_SHARED", Path(__file__).resolve().parents[4] / "shared"))
 
@@ -50,10 +56,8 @@ def ref_env():
 
 
 @pytest.fixture(scope="module")
-def recorded(env, tmp_path_factory):
-    out = tmp_path_factory.mktemp("rec") / "pick.zarr"
-    summary = record(TASK, 2, 0, out, env=env)
-    return out, summary
+def recorded(pick_cube):
+    return pick_cube.path, pick_cube.summary
 
 
 def test_recorded_dataset_follows_the_contract(recorded, env):
@@ -104,7 +108,7 @@ def test_actions_shifted_5cm_fail(recorded, env, tmp_path):
 def test_augmented_docks_replay_successfully(recorded, env, tmp_path):
     out, _ = recorded
     cfg = AugmentConfig(sample=SampleSpec(count=2, seed=0), actions=ActionConfig(scale_frames=True), episodes=(0,))
-    report = augment(open_dataset(out), tmp_path / "aug.zarr", cfg, progress=False)
+    report = augment(open_dataset(out), tmp_path / "aug.zarr", cfg, progress=False).to_json()
     assert len(report["episodes"]) == 2
     rep = replay(tmp_path / "aug.zarr", TASK, env=env)
     assert [e["success"] for e in rep["episodes"]] == [True, True]
@@ -115,16 +119,15 @@ def test_augmented_docks_replay_successfully(recorded, env, tmp_path):
 
 
 def test_evaluate_scripted_and_replay_policies(recorded, env):
-    table = evaluate(ScriptedPolicy, TASK, [(-0.58, -0.08, -0.3)], 1, 5, env=env)
-    assert table["overall"] == {"success": 1, "episodes": 1, "rate": 1.0} and table["seeds"] == [5]
+    table = evaluate(ScriptedPolicy, EvalPlan.at_docks(TASK, [(-0.58, -0.08, -0.3)], 1, 5), env=env)
+    assert table.overall.model_dump() == {"success": 1, "episodes": 1, "rate": 1.0} and table.seeds == [5]
     out, _ = recorded
     src = open_dataset(out)
     cases = dataset_cases(src)
     assert cases == {(-0.615, 0.0, 0.0): [0, 1]}
-    table = evaluate(
-        ReplayPolicy.factory(src), TASK, list(cases), 0, 0, cases={(-0.615, 0.0, 0.0): [1]}, attrs=src.attrs, env=env
-    )
-    assert table["docks"][0]["per_episode"] == [True]
+    plan = EvalPlan.from_cases(TASK, {(-0.615, 0.0, 0.0): [1]})
+    table = evaluate(ReplayPolicy.factory(src), plan, ObsSpec(src.attrs), env=env)
+    assert table.docks[0].per_episode == [True]
 
 
 def test_evaluate_records_its_first_rollout_for_the_viewer(recorded, env, tmp_path):
@@ -133,18 +136,15 @@ def test_evaluate_records_its_first_rollout_for_the_viewer(recorded, env, tmp_pa
     dock = (-0.615, 0.0, 0.0)
     table = evaluate(
         ReplayPolicy.factory(src),
-        TASK,
-        [dock],
-        0,
-        0,
-        cases={dock: [1]},
-        attrs=src.attrs,
+        EvalPlan.from_cases(TASK, {dock: [1]}),
+        ObsSpec(src.attrs),
         env=env,
         record_rollout=tmp_path / "rollout.zarr",
     )
     ep, played = open_dataset(tmp_path / "rollout.zarr").episode(0), src.episode(1)
-    steps = table["rollout"]["steps"]
-    assert table["rollout"]["success"] and table["rollout"]["seed"] == 1
+    assert table.rollout is not None
+    steps = table.rollout.steps
+    assert table.rollout.success and table.rollout.seed == 1
     assert ep.num_frames == steps <= played.num_frames and ep.env_seed == 1 and ep.base_pose.tolist() == list(dock)
     # the policy replayed episode 1 open loop: the rollout holds the actions it sent and what it saw
     np.testing.assert_array_equal(ep.action, played.action[:steps])

@@ -57,7 +57,6 @@ def _assert_reads_as_itself(rep: dict) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_unmodified_source_reads_within_the_floor(tmp_path, capsys):
     own = tmp_path / "own.zarr"
     env = make_env(TASK, camera=CAMERA, reference_scale=4)

@@ -15,38 +15,31 @@ import pytest
 
 pytest.importorskip("mani_skill")
 
+from dockanywhere.core.augment import AugmentConfig, AugmentError, augment  # noqa: E402
 from dockanywhere.core.cli import main  # noqa: E402
 from dockanywhere.core.dataset import copy_dataset, open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
-from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.validate import OBS_STATE, keep_successes  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 from sim_helpers import shifted_actions  # noqa: E402
 
-# numpy 2 deprecation notices from sapien / mani-skill internals, once per step
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 TASK = "PickCube-v1"
 UP_5CM = (0.0, 0.0, 0.05)  # the fingers close 5 cm above the cube
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("rec") / "pick.zarr"
-    env = make_env(TASK)
-    try:
-        assert record(TASK, 2, 0, out, env=env)["complete"]
-    finally:
-        env.close()
-    return out
+def recorded(pick_cube) -> Path:
+    assert pick_cube.summary["complete"]
+    return pick_cube.path
 
 
 @pytest.fixture(scope="module")
 def augmented(recorded, tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("aug") / "aug.zarr"
     cfg = AugmentConfig(sample=SampleSpec(count=2, seed=0), actions=ActionConfig(scale_frames=True))
-    report = augment(open_dataset(recorded), out, cfg, progress=False)
+    report = augment(open_dataset(recorded), out, cfg, progress=False).to_json()
     assert len(report["episodes"]) == 4, report["rejected"]
     return out, report
 

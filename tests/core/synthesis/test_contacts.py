@@ -6,11 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dockanywhere.core.augment import Accepted, AugmentConfig, EpisodeAugmenter, robot_config_from_attrs
 from dockanywhere.core.dataset import copy_dataset, load_description, open_dataset
 from dockanywhere.core.docks.feasibility import Infeasible
 from dockanywhere.core.docks.proposals import SampleSpec
-from dockanywhere.core.pipeline import Accepted, AugmentConfig, EpisodeAugmenter, Timer, robot_config_from_attrs
 from dockanywhere.core.robot import CollisionChecker, RobotModel
+from dockanywhere.core.timing import Timer
 from dockanywhere.core.vocabulary import RefusalReason
 
 REPO = Path(__file__).resolve().parents[3]

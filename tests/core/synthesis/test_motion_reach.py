@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from dockanywhere.core.augment import AugmentConfig, augment
 from dockanywhere.core.dataset import load_description, open_dataset
 from dockanywhere.core.docks.proposals import SampleSpec
-from dockanywhere.core.pipeline import AugmentConfig, augment
 from dockanywhere.core.synthesis import actions
 from dockanywhere.core.synthesis.actions import ActionConfig
 
@@ -23,9 +23,9 @@ def test_the_reach_check_refuses_only_docks_the_step_check_refuses(tmp_path, mon
         actions=ActionConfig(max_step_factor=1.3, grow_frames=False),  # held to the source's frame counts
         episodes=(0, 1),
     )
-    early = augment(src, tmp_path / "early.zarr", cfg, progress=False, allow_empty=True)
+    early = augment(src, tmp_path / "early.zarr", cfg, progress=False, allow_empty=True).to_json()
     monkeypatch.setattr(actions, "_check_motion_reach", lambda *a, **k: None)
-    late = augment(src, tmp_path / "late.zarr", cfg, progress=False, allow_empty=True)
+    late = augment(src, tmp_path / "late.zarr", cfg, progress=False, allow_empty=True).to_json()
 
     def docks(rep, key):
         return [(e["source_episode"], e["dock"]) for e in rep[key]]
@@ -51,12 +51,12 @@ def test_grown_frames_take_the_docks_the_source_counts_refuse(tmp_path):
         AugmentConfig(sample=SampleSpec(count=3, seed=0), actions=tight, episodes=(0,)),
         progress=False,
         allow_empty=True,
-    )
+    ).to_json()
     docks = tuple(tuple(r["dock"]) for r in sampled["episodes"] + sampled["rejected"] if r["dock"] is not None)
 
     def run(name, grow):
         cfg = AugmentConfig(docks=docks, actions=ActionConfig(max_step_factor=1.3, grow_frames=grow), episodes=(0,))
-        return augment(src, tmp_path / f"{name}.zarr", cfg, progress=False, allow_empty=True)
+        return augment(src, tmp_path / f"{name}.zarr", cfg, progress=False, allow_empty=True).to_json()
 
     held, grown = run("held", False), run("grown", True)
     jumps = {tuple(r["dock"]) for r in held["rejected"] if "would jump" in r["detail"]}

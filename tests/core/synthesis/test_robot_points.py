@@ -11,14 +11,13 @@ from scipy.spatial import cKDTree
 pytest.importorskip("mani_skill")
 
 from dockanywhere.core import frames  # noqa: E402
+from dockanywhere.core.augment import AugmentConfig, AugmentError, augment, robot_config_from_attrs  # noqa: E402
 from dockanywhere.core.dataset import DatasetWriter, copy_dataset, open_dataset  # noqa: E402
 from dockanywhere.core.docks.feasibility import project  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
 from dockanywhere.core.parsing.objects import LABEL_ROBOT  # noqa: E402
-from dockanywhere.core.pipeline import AugmentConfig, AugmentError, augment, robot_config_from_attrs  # noqa: E402
 from dockanywhere.core.robot.model import RobotModel  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
-from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
 from dockanywhere.core.synthesis.robot_points import (  # noqa: E402
@@ -28,7 +27,7 @@ from dockanywhere.core.synthesis.robot_points import (  # noqa: E402
 )
 from dockanywhere.core.vocabulary import RobotPoints
 
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = pytest.mark.slow
 TASK = "PickCube-v1"
 CFG = AugmentConfig(sample=SampleSpec(count=1, seed=3), actions=ActionConfig(scale_frames=True), episodes=(0,))
 
@@ -41,15 +40,11 @@ def ref_env():
 
 
 @pytest.fixture(scope="module")
-def sources(tmp_path_factory):
-    """One recorded source, the same without its camera attribute, and without joints."""
+def sources(pick_cube, tmp_path_factory):
+    """The recorded source (its first episode is the one augmented: ``CFG.episodes``), the same without
+    its camera attribute, and without joints."""
     tmp = tmp_path_factory.mktemp("robot_points")
-    env = make_env(TASK)
-    try:
-        assert record(TASK, 1, 0, tmp / "full.zarr", env=env)["complete"]
-    finally:
-        env.close()
-    full = open_dataset(tmp / "full.zarr")
+    full = open_dataset(pick_cube.path)
     with DatasetWriter(tmp / "nocam.zarr", dataclasses.replace(full.attrs, camera=None)) as w:
         for ep in full:
             w.add_episode(**ep.written())
@@ -65,7 +60,7 @@ def test_rendered_robot_points_match_the_simulators_render(sources, ref_env, tmp
     figures = {}
     for mode, src in sources.items():
         out = tmp_path / f"{mode}.zarr"
-        report = augment(src, out, CFG, progress=False)
+        report = augment(src, out, CFG, progress=False).to_json()
         assert [e["robot_points"] for e in report["episodes"]] == [mode]
         # the rendering's parts are timed, inside the synthesis and visibility stages they belong to
         stages = report["episodes"][0]["stages_ms"]
@@ -98,7 +93,9 @@ def test_a_request_may_ask_for_less_faithful_robot_points(sources, tmp_path):
     src = full.episode(0)
     outs = {}
     for mode in (RobotPoints.LINKWISE, RobotPoints.RIGID):
-        report = augment(full, tmp_path / f"{mode}.zarr", dataclasses.replace(CFG, robot_points=mode), progress=False)
+        report = augment(
+            full, tmp_path / f"{mode}.zarr", dataclasses.replace(CFG, robot_points=mode), progress=False
+        ).to_json()
         assert [e["robot_points"] for e in report["episodes"]] == [mode]
         skill = next(s for s in report["episodes"][0]["segments"] if s["kind"] == "skill")
         outs[mode] = open_dataset(tmp_path / f"{mode}.zarr").episode(0)

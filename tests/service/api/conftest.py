@@ -146,6 +146,16 @@ class Stack:
         return "\n".join(p.read_text(errors="replace")[-n:] for p in sorted(self.logs.iterdir()))
 
 
+# The defaults' heartbeat, stale time and reaper pass (5 s, 30 s, 5 s) in the same proportions at a fifth
+# of the time, for the tests that wait for a dead worker's step to go stale or for a lost message to be
+# noticed: the recovery is the same, only sooner.
+QUICK_RECOVERY = {
+    "DOCKANYWHERE_HEARTBEAT_INTERVAL_S": "1",
+    "DOCKANYWHERE_HEARTBEAT_STALE_S": "6",
+    "DOCKANYWHERE_REAPER_INTERVAL_S": "1",
+}
+
+
 def stack_env(root: Path, redis_url: str | None, **extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DOCKANYWHERE_") or k == "DOCKANYWHERE_SHARED"}
     env |= {
@@ -201,6 +211,35 @@ def local_stack(make_stack) -> Stack:
     stack = make_stack(None)
     stack.start_api()
     stack.start_worker()
+    return stack
+
+
+@pytest.fixture(scope="session")
+def _shared_local_stack(tmp_path_factory) -> Iterator[Stack]:
+    root = tmp_path_factory.mktemp("shared-stack")
+    stack = Stack(root, stack_env(root, None))
+    try:
+        stack.start_api()
+        stack.start_worker()
+        yield stack
+    finally:
+        stack.stop()
+
+
+@pytest.fixture
+def shared_stack(_shared_local_stack) -> Stack:
+    """The one-machine default like ``local_stack``, but started once per test process: a fresh worker
+    spends half a minute importing the engine before its first job. It is for tests that neither stop
+    its processes nor count what other tests left in it (their jobs, datasets and log lines); a test
+    that does takes ``local_stack``. A process that died in an earlier test is started again."""
+    stack = _shared_local_stack
+    if stack.api is None or stack.api.poll() is not None:
+        stack.api = None
+        stack.start_api()
+    for proc in [p for p in stack.workers if p.poll() is not None]:
+        stack.workers.remove(proc)
+    if not stack.workers:
+        stack.start_worker()
     return stack
 
 

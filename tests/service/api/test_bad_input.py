@@ -15,6 +15,8 @@ import pytest
 import zarr
 from conftest import MUG, OTHER_TOKEN, TOKEN, Stack, stack_env, upload, zip_dataset
 
+pytestmark = pytest.mark.service
+
 LIMIT = 8 << 20  # a small upload limit for this stack, so the over-limit case is cheap
 
 

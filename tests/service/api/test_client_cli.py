@@ -6,7 +6,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from conftest import MUG, SPECS, TOKEN
+
+pytestmark = pytest.mark.service
 
 
 def _cli(stack, *args: str, timeout_s: float = 300) -> subprocess.CompletedProcess:
@@ -21,6 +24,7 @@ def _cli(stack, *args: str, timeout_s: float = 300) -> subprocess.CompletedProce
 
 
 def test_submit_train_list_and_a_refused_evaluate(tmp_path, local_stack):
+    # a stack of its own (not shared_stack): `jobs` must list this test's jobs and no other's
     out = tmp_path / "aug.zarr"
     r = _cli(
         local_stack,

@@ -13,6 +13,8 @@ import zarr
 from conftest import MUG, OTHER_TOKEN, SPECS, upload, wait_job, wait_until, zip_dataset
 from dockanywhere.core.cli import main as cli_main
 
+pytestmark = pytest.mark.service
+
 
 def arrays(path: Path) -> dict[str, np.ndarray]:
     root = zarr.open(str(path), "r")
@@ -96,9 +98,9 @@ def test_upload_augment_download_equals_cli(tmp_path, redis_server, moto_s3, pg_
     assert httpx.get(f"{stack.url}/readyz").json()["status"] == "ready"
 
 
-def test_one_machine_default_streams_artifacts(tmp_path, local_stack):
+def test_one_machine_default_streams_artifacts(tmp_path, shared_stack):
     """No Redis, no S3: the embedded broker and a local store; downloads stream with Content-Length."""
-    stack = local_stack
+    stack = shared_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
         body = {"dataset_id": ds["id"], "docks": [[0.03, 0.02, 0.05], [-0.02, 0.03, -0.05]], "seed": 1}
@@ -114,7 +116,7 @@ def test_one_machine_default_streams_artifacts(tmp_path, local_stack):
     assert len(report["episodes"]) == len(np.asarray(want["meta/episode_ends"]))
 
 
-def test_augment_train_evaluate_chain(tmp_path, local_stack):
+def test_augment_train_evaluate_chain(tmp_path, shared_stack):
     """sim-recorded demo -> augment -> train (queue "train") -> a checkpoint that loads and acts
     -> evaluate it closed loop in ManiSkill (queue "sim") at a dock it never saw."""
     import pytest
@@ -126,7 +128,7 @@ def test_augment_train_evaluate_chain(tmp_path, local_stack):
 
     rec = record("PickCube-v1", 1, 3, tmp_path / "pick.zarr")
     assert rec["complete"]
-    stack = local_stack
+    stack = shared_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(tmp_path / "pick.zarr", tmp_path / "pick.zip"), describe=None).json()
         aug = wait_job(
@@ -204,16 +206,12 @@ def test_augment_train_evaluate_chain(tmp_path, local_stack):
 
 
 @pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # sapien / mani-skill internals under numpy 2
-def test_validated_augment_job(tmp_path, local_stack):
+def test_validated_augment_job(tmp_path, shared_stack, pick_cube):
     """``validate: sim``: each part replays its episodes in ManiSkill on the worker before assemble merges them;
     a source the simulator did not record (mug) is refused at submit, naming options.validate."""
-    pytest.importorskip("mani_skill", reason="the simulator is installed by scripts/setup_sim.sh")
-    from dockanywhere.core.sim.record import record
-
-    assert record("PickCube-v1", 2, 0, tmp_path / "pick.zarr")["complete"]
-    with local_stack.client() as c:
-        ds = upload(c, zip_dataset(tmp_path / "pick.zarr", tmp_path / "pick.zip"), describe=None).json()
+    assert pick_cube.summary["complete"]
+    with shared_stack.client() as c:
+        ds = upload(c, zip_dataset(pick_cube.path, tmp_path / "pick.zip"), describe=None).json()
         job = wait_job(
             c,
             c.post(
@@ -225,7 +223,7 @@ def test_validated_augment_job(tmp_path, local_stack):
                 },
             ).json()["id"],
         )
-        assert job["state"] == "succeeded", (job, local_stack.log_tail())
+        assert job["state"] == "succeeded", (job, shared_stack.log_tail())
         assert job["params"]["request"]["options"]["validate"] == "sim"
         report = c.get(f"/v1/jobs/{job['id']}/artifacts/report.json").json()
         assert report["simulation"] == {"task": "PickCube-v1", "replayed": 4, "succeeded": job["result"]["episodes"]}

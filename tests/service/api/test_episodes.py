@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from conftest import MUG, upload, wait_job, zip_dataset
+
+pytestmark = pytest.mark.service
 
 
 def _sources(c, dataset_id: str, episodes: list[int], private: str) -> list[int]:
@@ -19,9 +22,9 @@ def _sources(c, dataset_id: str, episodes: list[int], private: str) -> list[int]
     return [e["source_episode"] for e in report["episodes"]]
 
 
-def test_episodes_are_honoured_in_order(tmp_path, local_stack):
-    with local_stack.client() as c:
+def test_episodes_are_honoured_in_order(tmp_path, shared_stack):
+    with shared_stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
-        private = local_stack.env["DOCKANYWHERE_DATA_DIR"]
+        private = shared_stack.env["DOCKANYWHERE_DATA_DIR"]
         assert _sources(c, ds["id"], [2], private) == [2]
         assert _sources(c, ds["id"], [2, 0], private) == [2, 0]

@@ -7,11 +7,14 @@ import json
 import zipfile
 
 import pyarrow.parquet as pq
+import pytest
 from conftest import MUG, upload, wait_job, zip_dataset
 
+pytestmark = pytest.mark.service
 
-def test_lerobot_artifact(tmp_path, local_stack):
-    with local_stack.client() as c:
+
+def test_lerobot_artifact(tmp_path, shared_stack):
+    with shared_stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
         body = {
             "dataset_id": ds["id"],
@@ -21,7 +24,7 @@ def test_lerobot_artifact(tmp_path, local_stack):
             "options": {"export": "lerobot"},
         }
         job = wait_job(c, c.post("/v1/jobs/augment", json=body).json()["id"])
-        assert job["state"] == "succeeded", (job, local_stack.log_tail())
+        assert job["state"] == "succeeded", (job, shared_stack.log_tail())
         names = [a["name"] for a in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]]
         assert "lerobot.zip" in names and job["result"]["artifacts"][-1] == "report.json"
         report = c.get(f"/v1/jobs/{job['id']}/artifacts/report.json").json()

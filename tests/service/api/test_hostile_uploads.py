@@ -25,6 +25,8 @@ import zarr
 from conftest import MUG, SPECS, Stack, api_only, upload, wait_until, zip_dataset
 from numcodecs import Blosc
 
+pytestmark = pytest.mark.service
+
 MAX_API_RSS = 500 << 20
 
 

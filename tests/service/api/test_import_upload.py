@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from conftest import Stack, api_only
 
+pytestmark = pytest.mark.service
+
 T, P = 10, 400
 
 

@@ -6,7 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import httpx
+import pytest
 from conftest import MUG, upload, wait_job, zip_dataset
+
+pytestmark = pytest.mark.service
 
 
 def _client(stack, token: str) -> httpx.Client:
@@ -27,8 +30,8 @@ def test_quotas_answer_429_with_a_message(tmp_path, make_stack):
         assert r.status_code == 429
 
 
-def test_delete_dataset_and_artifacts(tmp_path, local_stack):
-    stack = local_stack
+def test_delete_dataset_and_artifacts(tmp_path, shared_stack):
+    stack = shared_stack
     store = stack.env["DOCKANYWHERE_DATA_DIR"] + "/store"
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()

@@ -4,7 +4,10 @@ without a token; /readyz gives the reasons only with a token."""
 from __future__ import annotations
 
 import httpx
+import pytest
 from conftest import MUG, TOKEN, free_port, upload, wait_job, zip_dataset
+
+pytestmark = pytest.mark.service
 
 
 def test_store_down_answers_503_and_hides_the_endpoint(tmp_path, make_stack):

@@ -29,6 +29,8 @@ from schemathesis.checks import not_a_server_error
 from schemathesis.core.failures import FailureGroup
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 
+pytestmark = pytest.mark.service
+
 MAX_EXAMPLES = 30
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 FUZZ = settings(

@@ -9,9 +9,14 @@ import sys
 from pathlib import Path
 
 import httpx
-from conftest import MUG, SPECS, TOKEN, free_port, stack_env, upload, wait_job, wait_until, zip_dataset
+import pytest
+from conftest import MUG, QUICK_RECOVERY, SPECS, TOKEN, free_port, stack_env, upload, wait_job, wait_until, zip_dataset
+
+pytestmark = pytest.mark.service
 
 FLOWER = MUG.parent / "flower.zarr"
+# other tests may keep every core busy (pytest-xdist): an idle-priority worker would get no CPU at all
+BUSY_MACHINE = {"DOCKANYWHERE_EMBEDDED_WORKER_PRIORITY": "normal"}
 
 
 def _readyz(url: str) -> dict | None:
@@ -21,11 +26,11 @@ def _readyz(url: str) -> dict | None:
         return None
 
 
-def _serve(tmp_path, port: int) -> subprocess.Popen:
+def _serve(tmp_path, port: int, **extra: str) -> subprocess.Popen:
     log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115
     return subprocess.Popen(
         [sys.executable, "-m", "dockanywhere.service.cli", "serve", "--port", str(port)],
-        env=stack_env(tmp_path, None),
+        env=stack_env(tmp_path, None, **extra),
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
@@ -55,12 +60,12 @@ def _worker_pid(tmp_path, url: str, other_than: int | None = None) -> int:
 
 def test_serve_starts_its_worker_again_when_it_dies_and_the_job_finishes(tmp_path):
     """The one-machine stack has one worker: SIGKILLed mid-job (with its pool) it is started again and
-    the job it held succeeds, with the default heartbeat settings, and it ends when serve is SIGKILLed;
-    a torn message file in the embedded broker's queue (a writer that died mid-write) is set aside and
-    does not stop the worker."""
+    the job it held succeeds (the heartbeat and reaper at ``QUICK_RECOVERY``'s pace), and it ends, after
+    its grace (here one second), when serve is SIGKILLed; a torn message file in the embedded broker's
+    queue (a writer that died mid-write) is set aside and does not stop the worker."""
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    proc = _serve(tmp_path, port)
+    proc = _serve(tmp_path, port, **QUICK_RECOVERY, DOCKANYWHERE_EMBEDDED_WORKER_GRACE_S="1", **BUSY_MACHINE)
     try:
         first = _worker_pid(tmp_path, url)
         queue = tmp_path / "data" / "broker" / "queue"
@@ -101,7 +106,7 @@ def _alive(pid: int) -> bool:
 def test_serve_is_ready_only_once_its_worker_has_loaded(tmp_path):
     """/readyz says the embedded worker is "starting" until the worker has loaded the engine, then
     "ok"; a job queued after that starts without waiting for imports; stopping removes the ready file."""
-    env = stack_env(tmp_path, None)
+    env = stack_env(tmp_path, None, **BUSY_MACHINE)
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115

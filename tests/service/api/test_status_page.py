@@ -6,6 +6,8 @@ from __future__ import annotations
 import pytest
 from conftest import MUG, TOKEN, upload, wait_job, zip_dataset
 
+pytestmark = pytest.mark.service
+
 # Everything the assertions need, read in one script: the page re-renders its table every 2 s.
 READ_PAGE = """
 const id = arguments[0];
@@ -25,10 +27,10 @@ return {
 """
 
 
-def test_status_page_shows_a_finished_job(tmp_path, local_stack, chromium):
+def test_status_page_shows_a_finished_job(tmp_path, shared_stack, chromium):
     from selenium.webdriver.support.ui import WebDriverWait
 
-    stack = local_stack
+    stack = shared_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
         body = {"dataset_id": ds["id"], "docks": [[0.03, 0.02, 0.05], [-0.02, 0.03, -0.05]], "seed": 1}
@@ -101,10 +103,10 @@ def _wait_page(driver, tmp_path, until, what: str) -> dict:
         pytest.fail(f"the page never showed {what}: {driver.execute_script(READ_DETAIL)}")
 
 
-def test_status_page_shows_train_failures_and_mistakes_in_words(tmp_path, local_stack, chromium):
+def test_status_page_shows_train_failures_and_mistakes_in_words(tmp_path, shared_stack, chromium):
     from selenium.webdriver.support.ui import WebDriverWait
 
-    stack = local_stack
+    stack = shared_stack
     with stack.client() as c:
         ds = upload(c, zip_dataset(MUG, tmp_path / "mug.zip")).json()
         r = c.post("/v1/jobs/train", json={"dataset_id": ds["id"], "epochs": 1, "batch_size": 16, "num_points": 256})

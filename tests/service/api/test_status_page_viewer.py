@@ -6,7 +6,10 @@ from __future__ import annotations
 import io
 
 import numpy as np
+import pytest
 from conftest import MUG, TOKEN, upload, wait_job, wait_until, zip_dataset
+
+pytestmark = pytest.mark.service
 
 VIEWERS_WRITTEN = 3  # the viewer_episodes setting's default
 
@@ -36,6 +39,7 @@ def _augment(c, tmp_path) -> dict:
 
 
 def test_viewers_are_written_listed_and_made_on_demand(tmp_path, local_stack):
+    # a stack of its own (not shared_stack): its log must count this test's render tasks only
     with local_stack.client() as c:
         job = _augment(c, tmp_path)
         assert job["state"] == "succeeded", (job, local_stack.log_tail())
@@ -68,16 +72,16 @@ def test_viewers_are_written_listed_and_made_on_demand(tmp_path, local_stack):
         assert c.get(f"/v1/jobs/{job['id']}/artifacts/viewer/notes.html").status_code == 404
 
 
-def test_status_page_opens_a_viewer_and_its_slider_moves(tmp_path, local_stack, chromium):
+def test_status_page_opens_a_viewer_and_its_slider_moves(tmp_path, shared_stack, chromium):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.support.ui import WebDriverWait
 
-    with local_stack.client() as c:
+    with shared_stack.client() as c:
         job = _augment(c, tmp_path)
-        assert job["state"] == "succeeded", (job, local_stack.log_tail())
+        assert job["state"] == "succeeded", (job, shared_stack.log_tail())
     driver = chromium(window=(1280, 1100))
     try:
-        driver.get(f"{local_stack.url}/#token={TOKEN}&job={job['id']}")
+        driver.get(f"{shared_stack.url}/#token={TOKEN}&job={job['id']}")
         wait = WebDriverWait(driver, 60, poll_frequency=0.2)
         links = wait.until(
             lambda d: (a := d.find_elements("css selector", "#viewer-links a")) and len(a) == VIEWERS_WRITTEN and a

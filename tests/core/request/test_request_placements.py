@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from dockanywhere.core.request import augment_config_from_request
+from dockanywhere.core.request import AugmentRequest
 from dockanywhere.service.schemas.jobs import AugmentJobCreate
 from pydantic import ValidationError
 
@@ -17,7 +17,7 @@ from pydantic import ValidationError
 )
 def test_the_core_reads_what_the_api_accepts(placements):
     body = AugmentJobCreate(dataset_id="d", sample={"count": 2}, placements=placements)
-    cfg = augment_config_from_request(body.core_request())
+    cfg = _config(body.request_json())
     assert cfg.placements.active
     if isinstance(placements, dict):
         assert (cfg.placements.count, cfg.placements.xy_m, cfg.placements.yaw_deg) == (2, 0.1, 20.0)
@@ -25,8 +25,12 @@ def test_the_core_reads_what_the_api_accepts(placements):
         assert cfg.placements.explicit[1] == {"cube": (0.0, 0.03, 0.0), "cubeB": (0.0, 0.0, 1.0)}
 
 
+def _config(body: dict):
+    return AugmentRequest.model_validate(body).to_config()
+
+
 def test_no_placements_means_objects_stay():
-    cfg = augment_config_from_request(AugmentJobCreate(dataset_id="d", docks=[[0, 0, 0.1]]).core_request())
+    cfg = _config(AugmentJobCreate(dataset_id="d", docks=[[0, 0, 0.1]]).request_json())
     assert not cfg.placements.active and cfg.placements.per_dock == 1
 
 

@@ -1,5 +1,5 @@
 """The ``validate`` / ``sim_task`` and ``robot_points`` augment options without the simulator:
-parsing, the CLI flags, the service's request body, and the merge of validated parts' reports."""
+the request model, the CLI flags, the service's request body, and the merge of validated parts' reports."""
 
 from __future__ import annotations
 
@@ -9,44 +9,43 @@ from typing import get_args
 import pytest
 from dockanywhere.core.cli import augment_request, build_parser, main
 from dockanywhere.core.merge import merge_reports
-from dockanywhere.core.request import SimValidation, augment_config_from_request, validation_from_request
+from dockanywhere.core.request import AugmentRequest, SimTask, SimValidation
 from dockanywhere.core.sim.envs import TASKS
 from dockanywhere.core.vocabulary import RobotPoints
-from dockanywhere.service.cli import _register
-from dockanywhere.service.schemas.jobs import AugmentJobCreate, SimTask
+from dockanywhere.service.schemas.jobs import AugmentJobCreate
 from pydantic import ValidationError
 
-MUG = Path(__file__).resolve().parents[2] / "data" / "demogen" / "mug.zarr"
-MUG_YAML = Path(__file__).resolve().parents[1] / "data" / "demogen" / "mug.yaml"
+ROOT = Path(__file__).resolve().parents[3]
+MUG = ROOT / "data" / "demogen" / "mug.zarr"
+MUG_YAML = ROOT / "tests" / "data" / "demogen" / "mug.yaml"
 
 
-def _req(**options) -> dict:
-    return {"sample": {"count": 1}, "options": options}
+def _req(**options) -> AugmentRequest:
+    return AugmentRequest.model_validate({"sample": {"count": 1}, "options": options})
 
 
 def test_no_validation_by_default():
-    assert validation_from_request({"sample": {"count": 1}}, MUG) is None
-    assert validation_from_request(_req(validate=None, sim_task="PickCube-v1"), MUG) is None
+    assert AugmentRequest.model_validate({"sample": {"count": 1}}).validation(MUG) is None
+    assert _req(validate=None, sim_task="PickCube-v1").validation(MUG) is None
 
 
 def test_unknown_validate_value_names_the_option():
-    for parse in (augment_config_from_request, lambda r: validation_from_request(r, MUG)):
-        with pytest.raises(ValueError, match=r"^options\.validate: expected null or 'sim', got 'bogus'$"):
-            parse(_req(validate="bogus"))
+    with pytest.raises(ValidationError, match=r"options\.validate\n  Input should be 'sim'"):
+        _req(validate="bogus")
 
 
 def test_unknown_task_names_sim_task():
-    with pytest.raises(ValueError, match=r"^options\.sim_task: unknown task 'Doom-v1'"):
-        augment_config_from_request(_req(validate="sim", sim_task="Doom-v1"))
+    with pytest.raises(ValidationError, match=r"options\.sim_task\n  Input should be 'PickCube-v1'"):
+        _req(validate="sim", sim_task="Doom-v1")
     with pytest.raises(ValueError, match="sim_task"):
         SimValidation("PickCube")
 
 
 def test_a_source_not_recorded_in_the_simulator_needs_sim_task():
     with pytest.raises(ValueError, match="give options.sim_task") as e:
-        validation_from_request(_req(validate="sim"), MUG)
+        _req(validate="sim").validation(MUG)
     assert "\n" not in str(e.value)
-    assert validation_from_request(_req(validate="sim", sim_task="StackCube-v1"), MUG) == SimValidation("StackCube-v1")
+    assert _req(validate="sim", sim_task="StackCube-v1").validation(MUG) == SimValidation("StackCube-v1")
 
 
 def test_cli_refuses_before_augmenting(tmp_path, capsys):
@@ -71,33 +70,30 @@ def test_cli_refuses_before_augmenting(tmp_path, capsys):
 
 
 def test_submit_sends_the_options():
-    parser = build_parser(extensions=(_register,))
+    parser = build_parser()
     args = parser.parse_args(
         ["submit", "x.zip", "--server", "http://h", "--docks", "2", "--validate", "sim", "--sim-task", "PickCube-v1"]
     )
-    req = augment_request(args)
+    req = augment_request(args).request_json()
     assert req["options"]["validate"] == "sim" and req["options"]["sim_task"] == "PickCube-v1"
-    body = AugmentJobCreate.model_validate({"dataset_id": "d"} | req).core_request()
-    assert body["options"]["validate"] == "sim" and body["options"]["sim_task"] == "PickCube-v1"
-    augment_config_from_request(body)
-    assert validation_from_request(body, MUG) == SimValidation("PickCube-v1")
+    body = AugmentJobCreate.model_validate({"dataset_id": "d"} | req)
+    assert body.request_json() == req  # what the server keeps is what the CLI sent
+    assert AugmentRequest.model_validate(body.request_json()).validation(MUG) == SimValidation("PickCube-v1")
     plain = augment_request(parser.parse_args(["submit", "x.zip", "--server", "http://h", "--docks", "2"]))
-    assert (
-        validation_from_request(AugmentJobCreate.model_validate({"dataset_id": "d"} | plain).core_request(), MUG)
-        is None
-    )
+    assert AugmentJobCreate.model_validate({"dataset_id": "d"} | plain.request_json()).validation(MUG) is None
 
 
 def test_robot_points_go_from_the_flags_to_the_config_and_a_source_that_cannot_give_them_is_refused(tmp_path, capsys):
-    parser = build_parser(extensions=(_register,))
+    parser = build_parser()
     args = parser.parse_args(["submit", "x.zip", "--server", "http://h", "--docks", "2", "--robot-points", "linkwise"])
-    body = AugmentJobCreate.model_validate({"dataset_id": "d"} | augment_request(args)).core_request()
-    assert augment_config_from_request(body).robot_points is RobotPoints.LINKWISE
-    assert augment_config_from_request(_req()).robot_points is None
-    with pytest.raises(ValueError, match=r"^options\.robot_points: expected null or one of rendered, linkwise, rigid"):
-        augment_config_from_request(_req(robot_points="mesh"))
-    with pytest.raises(ValidationError):
-        AugmentJobCreate.model_validate({"dataset_id": "d"} | _req(robot_points="mesh"))
+    body = AugmentJobCreate.model_validate({"dataset_id": "d"} | augment_request(args).request_json())
+    assert AugmentRequest.model_validate(body.request_json()).to_config().robot_points is RobotPoints.LINKWISE
+    assert _req().to_config().robot_points is None
+    with pytest.raises(ValidationError, match=r"options\.robot_points\n  Input should be 'rendered', 'linkwise' or"):
+        _req(robot_points="mesh")
+    with pytest.raises(SystemExit):  # the CLI offers the modes the core knows, no other
+        parser.parse_args(["submit", "x.zip", "--server", "http://h", "--docks", "2", "--robot-points", "mesh"])
+    capsys.readouterr()
     out = tmp_path / "out.zarr"
     argv = ["augment", str(MUG), "--describe", str(MUG_YAML), "--docks", "1", "--out", str(out), "--no-progress"]
     rc = main([*argv, "--robot-points", "linkwise"])

@@ -9,7 +9,7 @@ from .parsing.parse import ParseConfig, parse_episode
 
 def _calibrated(source: SourceDataset, cfg: ParseConfig) -> list[dict]:
     """Each episode's parse summary with its own dock's calibration (``report.SourceCalibration`` form)."""
-    from .pipeline import AugmentConfig, EpisodeAugmenter, robot_config_from_attrs
+    from .augment import AugmentConfig, EpisodeAugmenter, robot_config_from_attrs
     from .robot import RobotModel
     from .timing import Timer
 

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dockanywhere.core.augment import AugmentConfig, augment
 from dockanywhere.core.dataset import load_description, open_dataset
-from dockanywhere.core.pipeline import augment
-from dockanywhere.core.request import augment_config_from_request
+from dockanywhere.core.docks.proposals import SampleSpec
 
-DEMOGEN = Path(__file__).resolve().parents[2] / "data" / "demogen"  # the sample the project ships
-SPECS = Path(__file__).resolve().parents[1] / "data" / "demogen"
+DEMOGEN = Path(__file__).resolve().parents[3] / "data" / "demogen"  # the sample the project ships
+SPECS = Path(__file__).resolve().parents[2] / "data" / "demogen"
 
 
 def test_progress_without_a_bar_rises_to_one(tmp_path):
     source = open_dataset(DEMOGEN / "mug.zarr", load_description(SPECS / "mug.yaml"))
-    cfg = augment_config_from_request({"sample": {"count": 3}, "seed": 0, "episodes": [1]})
+    cfg = AugmentConfig(sample=SampleSpec(count=3, seed=0), episodes=(1,))
     seen: list[float] = []
     augment(source, tmp_path / "out.zarr", cfg, progress=False, on_progress=lambda f, stage: seen.append(f))
     assert seen == sorted(seen) and seen[-1] == 1.0 and len(set(seen)) > 2, seen
