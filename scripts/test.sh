@@ -5,4 +5,7 @@ cd "$(dirname "$0")/.."
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 scripts/typecheck.sh
-.venv/bin/python -m pytest -q "$@"
+# One worker more than cores: many tests spend minutes waiting on service processes of their own.
+# tests/fixtures/scheduling.py keeps each module's shared fixtures on one worker and hands the long tests
+# out first (so xdist must not reorder them by size); the slowest tests are listed at the end.
+.venv/bin/python -m pytest -q -n "$(($(nproc) + 1))" --dist loadgroup --no-loadscope-reorder --durations=15 "$@"
