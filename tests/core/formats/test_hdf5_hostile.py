@@ -145,7 +145,9 @@ def test_cli_refuses_with_one_line(tmp_path: Path, canary) -> None:
     src = _hostile(tmp_path, path, "virtual_other_file")
     out = tmp_path / "out.zarr"
     res = run("import", str(src), "--format", "robomimic", "--out", str(out), "--no-progress")
-    assert_refused(res, out, f"hostile.hdf5: {CLOUD}: a virtual dataset (mapped from '", "rgb_source.h5')")
+    # the message cuts a long path at 80 characters, so only its start is certain to be shown
+    source = str(tmp_path / "rgb_source.h5")
+    assert_refused(res, out, f"hostile.hdf5: {CLOUD}: a virtual dataset (mapped from '{source[:60]}", "not allowed")
     assert secret.decode() not in res.stdout + res.stderr
     assert_secret_nowhere(tmp_path, path, secret)
 
