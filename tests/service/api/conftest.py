@@ -229,9 +229,10 @@ def _shared_local_stack(tmp_path_factory) -> Iterator[Stack]:
 @pytest.fixture
 def shared_stack(_shared_local_stack) -> Stack:
     """The one-machine default like ``local_stack``, but started once per test process: a fresh worker
-    spends half a minute importing the engine before its first job. It is for tests that neither stop
-    its processes nor count what other tests left in it (their jobs, datasets and log lines); a test
-    that does takes ``local_stack``. A process that died in an earlier test is started again."""
+    spends about 15 s of CPU importing the engine and warming up before its first job (half a minute on
+    a busy machine). It is for tests that neither stop its processes nor count what other tests left in
+    it (their jobs, datasets and log lines); a test that does takes ``local_stack``. A process that died
+    in an earlier test is started again."""
     stack = _shared_local_stack
     if stack.api is None or stack.api.poll() is not None:
         stack.api = None
