@@ -168,12 +168,10 @@ def load_source(args):
 
 def augment_request(args):
     """The ``AugmentRequest`` the flags describe: the same one the service takes."""
-    from pydantic import ValidationError
-
     from .docks.placements import parse_placement
     from .docks.proposals import parse_dock
     from .request import AugmentRequest
-    from .request.flags import values_from_args
+    from .request.flags import validated, values_from_args
 
     flags = {f.path: f.flag for f in args.augment_flags}
     body = values_from_args(args, args.augment_flags)
@@ -196,20 +194,7 @@ def augment_request(args):
         if "count" not in placements:
             raise ValueError(f"{flags['placements', next(iter(placements))]}: only with --placements M")
         body["placements"] = placements
-    try:
-        return AugmentRequest.model_validate(body)
-    except ValidationError as e:
-        raise ValueError(_flag_error(e, flags)) from None
-
-
-def _flag_error(e, flags: dict[tuple[str, ...], str]) -> str:
-    """A refused request in the user's terms: the flag that set the bad value, else the field's path."""
-    from .request.fields import one_line
-
-    loc = tuple(str(p) for p in e.errors()[0]["loc"])
-    flag = next((flags[loc[:n]] for n in range(len(loc), 0, -1) if loc[:n] in flags), None)
-    line = one_line(e)
-    return f"{flag}: {line.partition(': ')[2]}" if flag and ": " in line else line
+    return validated(AugmentRequest, body, args.augment_flags)
 
 
 def cmd_inspect(args) -> int:

@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 from .dataset import DatasetWriter, open_dataset
-from .dataset.writer import compression_level_of
 from .docks.feasibility import simulation_summary
 from .errors import AugmentError
 from .report import AugmentReport, ReportLike, SimulationCounts, nothing_accepted, parse_report
@@ -82,7 +81,7 @@ def merge_parts(
     if not paths:
         raise AugmentError(nothing_accepted([r for rep in reports for r in rep.rejected]))
     first = open_dataset(paths[0])
-    level = compression_level_of(paths[0])  # the parts were written with the request's level
+    level = first.compression_level  # the parts were written with the request's level
     with DatasetWriter(out_path, first.attrs, overwrite=overwrite, compression_level=level) as w:
         for path in paths:
             ds = open_dataset(path)

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import zarr
 
+from ..vocabulary import COMPRESSION_LEVEL
 from .audit import (
     MAX_ATTRIBUTE_BYTES,
     MAX_COMPRESSION_RATIO,
@@ -253,6 +254,12 @@ class SourceDataset:
     def env_seeds(self) -> np.ndarray | None:
         """``(E,) int64`` meta/env_seed, or None."""
         return self._env_seed
+
+    @property
+    def compression_level(self) -> int:
+        """The Blosc level of the point clouds' chunks, what a rewrite of this dataset keeps (the writer's
+        default when they are not Blosc-compressed)."""
+        return int(getattr(self._arrays[KEY_POINT_CLOUD].compressor, "clevel", COMPRESSION_LEVEL))
 
     def __len__(self) -> int:
         return self.num_episodes

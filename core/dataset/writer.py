@@ -53,12 +53,6 @@ def compressor(level: int = COMPRESSION_LEVEL) -> Blosc:
     return Blosc(cname="zstd", clevel=level, shuffle=Blosc.SHUFFLE)
 
 
-def compression_level_of(path: str | os.PathLike[str]) -> int:
-    """The Blosc level of a dataset's point clouds (what a rewrite of it keeps), else the default."""
-    codec = zarr.open_group(str(path), mode="r")["data/point_cloud"].compressor
-    return int(getattr(codec, "clevel", COMPRESSION_LEVEL))
-
-
 def _float(key: str, x: Any, ndim: int) -> np.ndarray:
     a = np.asarray(x)
     if a.dtype.kind not in "fiu" or a.ndim != ndim:

@@ -170,13 +170,11 @@ def _arm_data(exp: DockingExperiment, arm: str, source: Path, plan: DockPlan, ou
         f.unlink()
     kept, aug = None, None
     if cfg is not None:
+        src = open_dataset(source)
         kept_path = data.with_name(f"{arm}_kept.zarr")
-        report = augment_validated(
-            open_dataset(source), kept_path, cfg, exp.task, overwrite=True, progress=progress, allow_empty=True
-        )
+        report = augment_validated(src, kept_path, cfg, exp.task, overwrite=True, progress=progress, allow_empty=True)
         kept = None if report.output is None else Path(report.output)
-        n_src = open_dataset(source).num_episodes
-        aug = {"requested": n_src * cfg.outputs_per_episode, **_augment_summary(report)}
+        aug = {"requested": src.num_episodes * cfg.outputs_per_episode, **_augment_summary(report)}
     episodes = _combine(source, kept, data)
     summary = {"episodes": episodes, "frames": open_dataset(data).num_frames, "augment": aug}
     _store(out / "data" / f"{arm}.json", key, summary)

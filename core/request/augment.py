@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
@@ -297,7 +297,5 @@ class SimValidation:
     task: str
 
     def __post_init__(self) -> None:
-        from typing import get_args
-
         if self.task not in get_args(SimTask):
             raise ValueError(f"options.sim_task: unknown task {self.task!r} (known: {', '.join(get_args(SimTask))})")

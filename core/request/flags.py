@@ -13,11 +13,13 @@ import enum
 import types
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
+
+M = TypeVar("M", bound=BaseModel)
 
 #: argparse ``dest`` of a generated flag: this prefix + the field's path in the request, dotted
 DEST = "request:"
@@ -117,6 +119,21 @@ def add_model_flags(
         group.add_argument(flag.flag, dest=flag.dest, **kwargs)
         flags.append(flag)
     return flags
+
+
+def validated(model: type[M], body: Mapping[str, Any], flags: Iterable[FieldFlag]) -> M:
+    """``model`` of the request ``body`` built from ``flags``; a refusal is a ValueError in one line naming
+    the flag that set the bad value (``--threshold: Input should be less than 2``), else the field's path."""
+    from .fields import one_line
+
+    try:
+        return model.model_validate(body)
+    except ValidationError as e:
+        by_path = {f.path: f.flag for f in flags}
+        loc = tuple(str(p) for p in e.errors()[0]["loc"])
+        flag = next((by_path[loc[:n]] for n in range(len(loc), 0, -1) if loc[:n] in by_path), None)
+        line = one_line(e)
+        raise ValueError(f"{flag}: {line.partition(': ')[2]}" if flag and ": " in line else line) from None
 
 
 def values_from_args(args: argparse.Namespace, flags: Iterable[FieldFlag]) -> dict[str, Any]:

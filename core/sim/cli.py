@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from ..request.flags import ints
 from ..vocabulary import SegmentKind
 
 
@@ -19,13 +20,6 @@ def _dock(text: str) -> tuple[float, float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected x,y,yaw (m, m, rad), got {text!r}") from None
     return x, y, yaw
-
-
-def _ints(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
 def register(subparsers) -> dict:
@@ -53,7 +47,7 @@ def register(subparsers) -> dict:
     r.add_argument("dataset")
     r.add_argument("--task", required=True)
     r.add_argument("--report", help="write the JSON report here")
-    r.add_argument("--episodes", type=_ints, metavar="I,J,...")
+    r.add_argument("--episodes", type=ints, metavar="I,J,...")
     r.add_argument(
         "--reference-scale",
         type=int,

@@ -20,7 +20,6 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from dockanywhere.core.dataset import DatasetError, DatasetWriter, Episode, SourceDataset, open_dataset
-from dockanywhere.core.dataset.writer import compression_level_of
 from dockanywhere.core.docks.feasibility import simulation_summary
 from dockanywhere.core.errors import AugmentError
 from dockanywhere.core.report import AugmentReport, EpisodeReport, Refusal, SimulationCounts, parse_report
@@ -146,7 +145,7 @@ def keep_successes(
     own = env is None
     try:
         env = _own_env(task) if own else env
-        level = compression_level_of(dataset_path)  # the kept episodes are stored as augment stored them
+        level = src.compression_level  # the kept episodes are stored as augment stored them
         with DatasetWriter(out_path, src.attrs, overwrite=overwrite, compression_level=level) as writer:
             kept, failed = _replay_all(env, src, report.episodes, task, writer, progress, on_progress)
             if not kept:

@@ -8,22 +8,14 @@ errors are ``ValueError`` (the core CLI prints them as one line and exits 2).
 
 from __future__ import annotations
 
-import argparse
 import json
 
-
-def _ints(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+from ..request.flags import add_model_flags, ints, validated, values_from_args
+from ..request.train import TrainRequest
 
 
 def register(subparsers) -> dict:
     """Add ``train`` and ``train-bench``; returns their handlers."""
-    from ..request.flags import add_model_flags
-    from ..request.train import TrainRequest
-
     p = subparsers.add_parser("train", help="train DP3 on a contract dataset (checkpoints, loss curve, run.json)")
     p.add_argument("dataset", help="contract dataset (zarr directory)")
     p.add_argument("--out", required=True, help="run directory")
@@ -31,7 +23,7 @@ def register(subparsers) -> dict:
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     p.add_argument("--describe", metavar="SPEC.yaml", help="description of a source without the attribute")
     p.add_argument("--val-ratio", type=float, default=0.0, help="fraction of episodes held out for validation")
-    p.add_argument("--episodes", type=_ints, metavar="I,J,...", help="train on these episodes only")
+    p.add_argument("--episodes", type=ints, metavar="I,J,...", help="train on these episodes only")
     p.add_argument("--checkpoint-every", type=int, metavar="EPOCHS", help="default: about 10 per run")
     p.add_argument("--keep-checkpoints", type=int, default=2)
     p.add_argument("--resume", action="store_true", help="continue from the run directory's latest checkpoint")
@@ -48,17 +40,9 @@ def register(subparsers) -> dict:
 
 
 def cmd_train(args) -> int:
-    from pydantic import ValidationError
-
-    from ..request import one_line
-    from ..request.flags import values_from_args
-    from ..request.train import TrainRequest
     from .trainer import train
 
-    try:
-        req = TrainRequest.model_validate(values_from_args(args, args.request_flags))
-    except ValidationError as e:
-        raise ValueError(one_line(e)) from None
+    req = validated(TrainRequest, values_from_args(args, args.request_flags), args.request_flags)
     r = train(
         args.dataset,
         args.out,

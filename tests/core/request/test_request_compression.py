@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import zarr
 from dockanywhere.core.cli import main
-from dockanywhere.core.dataset.writer import compression_level_of
+from dockanywhere.core.dataset import open_dataset
 from dockanywhere.core.merge import merge_parts
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -36,14 +36,14 @@ def test_the_level_reaches_every_chunk_and_changes_no_value(tmp_path):
         np.testing.assert_array_equal(default[key][:], stored[key][:])
         np.testing.assert_array_equal(default[key][:], small[key][:])
     assert stored["data/point_cloud"].nbytes_stored > default["data/point_cloud"].nbytes_stored
-    assert compression_level_of(tmp_path / "small.zarr") == 9
+    assert open_dataset(tmp_path / "small.zarr").compression_level == 9
 
 
 def test_a_merge_of_parts_keeps_their_level(tmp_path):
     _augment(tmp_path / "part.zarr", "--compression-level", "4")
     report = json.loads(Path(str(tmp_path / "part.zarr") + ".json").read_text())
     merge_parts([(tmp_path / "part.zarr", report)], tmp_path / "merged.zarr")
-    assert compression_level_of(tmp_path / "merged.zarr") == 4
+    assert open_dataset(tmp_path / "merged.zarr").compression_level == 4
 
 
 @pytest.mark.parametrize("level", ["10", "-1"])
