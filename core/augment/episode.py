@@ -26,7 +26,7 @@ from ..report import Refusal, SourceEpisodeReport
 from ..robot import CollisionChecker, RobotModel, SceneObstacles
 from ..robot.collision import points_in_spheres
 from ..synthesis.actions import GeneratedActions, check_steps, generate_actions
-from ..synthesis.observations import ArmLinks, SyntheticEpisode, synthesize
+from ..synthesis.observations import Synthesizer, SyntheticEpisode
 from ..timing import Timer
 from ..vocabulary import OwnDockCheck, RefusalReason, SegmentKind
 from .config import AugmentConfig
@@ -100,7 +100,15 @@ class EpisodeAugmenter:
         self.attr_objects = [o.name for o in source.attrs.objects]
         self.target_xy = self.parsed.anchors[0, :2]
         self.source_state_pos = self.parsed.ee_poses[:, :3, 3]
-        self.arm_links = ArmLinks(robot, self.episode, self.parsed, self.source_dock)
+        self.synthesizer = Synthesizer(
+            self.episode,
+            self.parsed,
+            self.attrs,
+            robot=robot,
+            source_dock=self.source_dock,
+            crop=self.crop,
+            robot_points=cfg.robot_points,
+        )
         with timer("calibrate"):
             self.calibration = self._calibrate()
         self.setup_s = timer.lap()
@@ -248,20 +256,12 @@ class EpisodeAugmenter:
     def _synthesize(self, dock: np.ndarray, gen: GeneratedActions, placed: Placed | None) -> SyntheticEpisode:
         """The observations of ``gen`` at ``dock``, the robot's points left to render
         (:meth:`SyntheticEpisode.render`)."""
-        return synthesize(
-            self.episode,
-            self.parsed,
+        return self.synthesizer(
             gen,
-            self.attrs,
-            robot=self.robot,
-            source_dock=self.source_dock,
-            dock=dock,
+            dock,
             object_motion=None if placed is None else placed.motions,
             moved_skills=frozenset() if placed is None else frozenset(placed.skill_motion),
-            crop=self.crop,
             defer_render=True,
-            robot_points=self.cfg.robot_points,
-            arm_links=self.arm_links,
         )
 
     def _accepted(

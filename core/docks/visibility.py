@@ -36,14 +36,14 @@ def episode_visibility(
     if relaxed:
         return RELAXED
     objs, masks = parsed.objects, parsed.masks
-    syn.render(max(seg["output"][0] - 1, 0) for seg in gen.segments if seg["kind"] == "skill")
+    syn.render(max(seg.output[0] - 1, 0) for seg in gen.segments if seg.kind == SegmentKind.SKILL)
     targets, src_occ, new_occ = [], [], []
     for seg in gen.segments:
-        if seg["kind"] != SegmentKind.SKILL:
+        if seg.kind != SegmentKind.SKILL:
             continue
-        o = seg["output"][0]
+        o = seg.output[0]
         t = int(gen.source_frame[o])
-        stage = next((s.stage for s in parsed.skills if s.start == seg["source"][0]), 0) or 0
+        stage = next((s.stage for s in parsed.skills if s.start == seg.source[0]), 0) or 0
         k = parsed.stage_objects[min(stage, len(parsed.stage_objects) - 1)]
         if k is None:
             continue

@@ -24,6 +24,7 @@ from .. import frames
 from ..docks.feasibility import Infeasible
 from ..parsing.parse import ParsedEpisode
 from ..planning import PlannerConfig, PlanningError, UniformTiming, plan_joint_path, scaled_frame_count
+from ..report import OutputSegment
 from ..robot import CollisionChecker, RobotModel
 from ..vocabulary import RefusalReason, SegmentKind
 from . import defaults as frame_defaults
@@ -54,12 +55,12 @@ class GeneratedActions:
     """poses ``(T', 4, 4)`` world targets; joints ``(T', dof)`` rad; source_frame
     ``(T',) int`` the source frame each output frame stands for (skills map
     one to one; a motion frame maps into its source motion segment);
-    segments: ``{kind, source [s0, s1), output [o0, o1)}`` dicts."""
+    segments: each output segment's kind, source frames and output frames (the report's type)."""
 
     poses: np.ndarray
     joints: np.ndarray
     source_frame: np.ndarray
-    segments: list[dict]
+    segments: list[OutputSegment]
 
 
 #: the engine's IK tolerance (position m, rotation rad), where a calibration did not relax it
@@ -230,7 +231,7 @@ def _replayed(parsed: ParsedEpisode, checker: CollisionChecker, joints: np.ndarr
                     f"motion {seg.start}-{seg.stop}: frame {bad} collides at the source's own dock "
                     f"({checker.why_invalid(joints[bad])})",
                 )
-        segs.append({"kind": seg.kind, "source": [seg.start, seg.stop], "output": [seg.start, seg.stop]})
+        segs.append(OutputSegment(kind=seg.kind, source=(seg.start, seg.stop), output=(seg.start, seg.stop)))
     frames_ = np.arange(len(parsed.action_poses))
     return GeneratedActions(parsed.action_poses.copy(), joints.copy(), frames_, segs)
 
@@ -279,7 +280,7 @@ def _assembled(
             poses.append(robot.fk(q, dock))
             src_frames.append(motion_source_frames(seg, len(q)))
         joints.append(q)
-        out_segs.append({"kind": seg.kind, "source": [seg.start, seg.stop], "output": [cursor, cursor + len(q)]})
+        out_segs.append(OutputSegment(kind=seg.kind, source=(seg.start, seg.stop), output=(cursor, cursor + len(q))))
         cursor += len(q)
         q_prev = q[-1]
     path = np.concatenate(poses)

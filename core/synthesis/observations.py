@@ -35,8 +35,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import frames
+from ..dataset.contract import DatasetAttrs
+from ..dataset.reader import Episode
 from ..parsing.objects import LABEL_ROBOT
 from ..parsing.parse import ParsedEpisode
+from ..robot import RobotModel
 from ..vocabulary import RobotPoints, SegmentKind
 from .actions import GeneratedActions
 from .point_moves import move_points, move_points_by_link, nearest_sphere_links
@@ -201,8 +204,8 @@ def _verbatim_frames(gen: GeneratedActions, moved_skills: frozenset[int]) -> np.
     segments, unless a placement moved the skill's object (its source start is in ``moved_skills``)."""
     fixed = np.zeros(len(gen.source_frame), dtype=bool)
     for seg in gen.segments:
-        if seg["kind"] == SegmentKind.SKILL:
-            fixed[seg["output"][0] : seg["output"][1]] = seg["source"][0] not in moved_skills
+        if seg.kind == SegmentKind.SKILL:
+            fixed[seg.output[0] : seg.output[1]] = seg.source[0] not in moved_skills
     return fixed
 
 
@@ -273,7 +276,7 @@ def _robot_renderer(
 ) -> Callable[[np.ndarray], None]:
     """Rendered mode: what renders the robot's points of the given output frames into ``pc``
     ``(T', N, C)`` (``labels`` ``(T', N)``) in place, at the joints ``observed`` solves for them
-    first (copied into ``joint_out`` ``(T', dof) float32``). crop: as :func:`synthesize` takes it;
+    first (copied into ``joint_out`` ``(T', dof) float32``). crop: as :class:`Synthesizer` takes it;
     times: see :func:`_observe_and_render`."""
     xyz_src = episode.point_cloud[..., :3].reshape(-1, 3)
     box = crop if crop is not None else (xyz_src.min(axis=0), xyz_src.max(axis=0))
@@ -281,66 +284,89 @@ def _robot_renderer(
     return functools.partial(_observe_and_render, observed, draw, observed.out, joint_out, times)
 
 
-def synthesize(
-    episode,
-    parsed: ParsedEpisode,
-    gen: GeneratedActions,
-    attrs,
-    *,
-    robot=None,
-    source_dock=None,
-    dock=None,
-    object_motion: np.ndarray | None = None,
-    moved_skills: frozenset[int] = frozenset(),
-    crop: tuple[np.ndarray, np.ndarray] | None = None,
-    defer_render: bool = False,
-    robot_points: RobotPoints | None = None,
-    arm_links: ArmLinks | None = None,
-) -> SyntheticEpisode:
-    """Build the new episode's observations and actions.
+@dataclass
+class Synthesizer:
+    """What one source episode's new observations are made from, fixed once per source episode;
+    called once per output (:meth:`__call__`).
 
-    episode: the source ``dataset.Episode``; gen: the generated actions.
-    ``robot``, ``source_dock`` and ``dock`` are needed for link-wise editing only.
-    object_motion: ``(K, 4, 4)`` world motion of each parsed object (a placement), or None when
-    no object moves; moved_skills: source start frames of the skills whose poses it carried.
+    episode: the source ``dataset.Episode``; parsed: its parse; attrs: the dataset's attributes;
+    robot: the robot model (None: the source's robot points move rigidly with the end effector);
+    source_dock: ``(3,)`` the source's dock ``(x m, y m, yaw rad)`` world, needed with ``robot``;
     crop: the source's crop box ``(low (3,), high (3,))`` world m for rendered robot points (None:
     the box of the source episode's points, which can be smaller: a new dock may show the arm
-    where the source never had it); defer_render: in rendered mode, leave the robot's points to
-    ``SyntheticEpisode.render``; robot_points: the mode asked for (None: the most faithful the
-    source allows, :func:`robot_points_mode`); arm_links: the source episode's :class:`ArmLinks`
-    (link-wise mode; made here when None).
+    where the source never had it); robot_points: the mode asked for (None: the most faithful the
+    source allows, :func:`robot_points_mode`, which refuses a mode the source cannot give); arm_links:
+    the source episode's :class:`ArmLinks` (link-wise mode; made here when None and needed).
     """
-    src = gen.source_frame
-    fixed = _verbatim_frames(gen, moved_skills)
-    dT = gen.poses @ frames.invert(parsed.action_poses[src])  # (T', 4, 4)
-    pc = episode.point_cloud[src]  # fancy indexing copies: the source stays untouched
-    moving = parsed.masks.moving[src] & ~fixed[:, None]
-    labels = parsed.masks.labels[src]
-    has_joints = episode.joint_pos is not None and robot is not None
-    mode = robot_points_mode(has_joints, attrs.camera is not None, robot_points)
-    new_ee = dT @ parsed.ee_poses[src]
-    joint_pos = np.array(gen.joints, dtype=np.float64) if has_joints else None
-    # the arm as the new observations show it, solved from the planned joints (link-wise, rendered)
-    observed = None if joint_pos is None else ObservedJoints(robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)
-    if mode == RobotPoints.LINKWISE:
-        assert observed is not None  # link-wise mode has joints
-        _move_by_link(pc, moving, dT, arm_links or ArmLinks(robot, episode, parsed, source_dock), src, observed)
-    else:
-        move_points(pc, moving, dT)
-    if object_motion is not None:
-        _move_placed_objects(pc, parsed, labels, src, dT, fixed, object_motion)
-    state, action = _edited_rows(episode, parsed, gen, attrs, new_ee, fixed)
-    # without a robot model the planned joints are the best estimate of the observed ones
-    joint_out = (
-        None if episode.joint_pos is None else (gen.joints if joint_pos is None else joint_pos).astype(np.float32)
-    )
-    render = unrendered = None
-    times: dict[str, float] = {}
-    if mode == RobotPoints.RENDERED:
-        assert observed is not None and joint_out is not None  # rendered mode has joints
-        render = _robot_renderer(robot, attrs.camera, episode, pc, labels, crop, observed, joint_out, times)
-        unrendered = np.ones(len(pc), dtype=bool)
-    syn = SyntheticEpisode(pc, state, action, labels, joint_out, mode, times, render, unrendered)
-    if not defer_render:
-        syn.render()
-    return syn
+
+    episode: Episode
+    parsed: ParsedEpisode
+    attrs: DatasetAttrs
+    robot: RobotModel | None = None
+    source_dock: np.ndarray | None = None
+    crop: tuple[np.ndarray, np.ndarray] | None = None
+    robot_points: RobotPoints | None = None
+    arm_links: ArmLinks | None = None
+    #: the robot-point mode every output of this episode gets (resolved from ``robot_points``)
+    mode: RobotPoints = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.has_joints = self.episode.joint_pos is not None and self.robot is not None
+        self.mode = robot_points_mode(self.has_joints, self.attrs.camera is not None, self.robot_points)
+        if self.has_joints and self.source_dock is None:
+            raise ValueError("source_dock: needed with a robot model (link-wise and rendered robot points)")
+        if self.mode == RobotPoints.LINKWISE and self.arm_links is None:
+            self.arm_links = ArmLinks(self.robot, self.episode, self.parsed, self.source_dock)
+
+    def __call__(
+        self,
+        gen: GeneratedActions,
+        dock=None,
+        *,
+        object_motion: np.ndarray | None = None,
+        moved_skills: frozenset[int] = frozenset(),
+        defer_render: bool = False,
+    ) -> SyntheticEpisode:
+        """The new episode's observations and actions for the generated actions ``gen`` at ``dock``
+        ``(3,)`` world (needed with a robot model). object_motion: ``(K, 4, 4)`` world motion of each
+        parsed object (a placement), or None when no object moves; moved_skills: source start frames
+        of the skills whose poses it carried; defer_render: in rendered mode, leave the robot's points
+        to :meth:`SyntheticEpisode.render`."""
+        episode, parsed, mode = self.episode, self.parsed, self.mode
+        src = gen.source_frame
+        fixed = _verbatim_frames(gen, moved_skills)
+        dT = gen.poses @ frames.invert(parsed.action_poses[src])  # (T', 4, 4)
+        pc = episode.point_cloud[src]  # fancy indexing copies: the source stays untouched
+        moving = parsed.masks.moving[src] & ~fixed[:, None]
+        labels = parsed.masks.labels[src]
+        new_ee = dT @ parsed.ee_poses[src]
+        joint_pos = np.array(gen.joints, dtype=np.float64) if self.has_joints else None
+        # the arm as the new observations show it, solved from the planned joints (link-wise, rendered)
+        observed = None
+        if joint_pos is not None:
+            assert episode.joint_pos is not None  # has_joints
+            observed = ObservedJoints(self.robot, new_ee, dock, episode.joint_pos[src[0]], joint_pos)
+        if mode == RobotPoints.LINKWISE:
+            assert observed is not None and self.arm_links is not None  # link-wise mode has joints
+            _move_by_link(pc, moving, dT, self.arm_links, src, observed)
+        else:
+            move_points(pc, moving, dT)
+        if object_motion is not None:
+            _move_placed_objects(pc, parsed, labels, src, dT, fixed, object_motion)
+        state, action = _edited_rows(episode, parsed, gen, self.attrs, new_ee, fixed)
+        # without a robot model the planned joints are the best estimate of the observed ones
+        joint_out = (
+            None if episode.joint_pos is None else (gen.joints if joint_pos is None else joint_pos).astype(np.float32)
+        )
+        render = unrendered = None
+        times: dict[str, float] = {}
+        if mode == RobotPoints.RENDERED:
+            assert observed is not None and joint_out is not None  # rendered mode has joints
+            render = _robot_renderer(
+                self.robot, self.attrs.camera, episode, pc, labels, self.crop, observed, joint_out, times
+            )
+            unrendered = np.ones(len(pc), dtype=bool)
+        syn = SyntheticEpisode(pc, state, action, labels, joint_out, mode, times, render, unrendered)
+        if not defer_render:
+            syn.render()
+        return syn

@@ -12,7 +12,7 @@ from dockanywhere.core.docks.feasibility import Infeasible
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.robot import CollisionChecker, RobotModel
 from dockanywhere.core.timing import Timer
-from dockanywhere.core.vocabulary import RefusalReason
+from dockanywhere.core.vocabulary import RefusalReason, SegmentKind
 
 REPO = Path(__file__).resolve().parents[3]
 MUG = REPO / "data" / "demogen" / "mug.zarr"  # the sample the project ships
@@ -78,7 +78,7 @@ def _refusal(src, robot, dock) -> Infeasible:
 
 def test_obstacle_in_the_skill_arm_path_is_a_collision(clean, tmp_path):
     src, robot, acc = clean
-    skill = np.concatenate([np.arange(*s["output"]) for s in acc.actions.segments if s["kind"] == "skill"])
+    skill = np.concatenate([np.arange(*s.output) for s in acc.actions.segments if s.kind == SegmentKind.SKILL])
     spot = _free_spot(robot, acc, acc.actions.joints[skill], src, avoid=[acc.actions.joints[0]])
     blocked = _with_obstacle(src, spot, tmp_path / "blocked.zarr")
     err = _refusal(blocked, robot, acc.dock)
