@@ -20,11 +20,11 @@ def warm() -> float:
     """Call every compiled kernel once on small inputs of the pipeline's types; returns seconds."""
     from .dataset.specs import CameraSpec
     from .neighbours import nearest_within
-    from .parsing.objects import LABEL_ROBOT
     from .robot import CollisionChecker, RobotConfig, RobotModel, SceneObstacles
     from .robot.collision import points_in_spheres
     from .synthesis.point_moves import move_points, move_points_by_link, nearest_sphere_links
     from .synthesis.robot_points import render_robot_points
+    from .vocabulary import LABEL_ROBOT
 
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)

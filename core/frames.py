@@ -108,6 +108,22 @@ def matrix_to_rotation(R: np.ndarray, code: str, reference: np.ndarray | None = 
     return out.reshape(*lead, out.shape[-1])
 
 
+def encode_rotations(R: np.ndarray, code: str) -> np.ndarray:
+    """A sequence of rotations ``(T, 3, 3)`` -> ``(T, k) float64`` in ``code``, continuous along time.
+
+    Quaternion signs follow the previous frame and Euler angles are unwrapped, so a
+    policy never sees a jump where the rotation itself is smooth.
+    """
+    out = matrix_to_rotation(np.asarray(R, dtype=np.float64), code)
+    if code.startswith("quat") and len(out) > 1:
+        flips = np.sign(np.sum(out[1:] * out[:-1], axis=1))
+        flips[flips == 0] = 1.0
+        out[1:] *= np.cumprod(flips)[:, None]
+    elif code.startswith("euler"):
+        out = np.unwrap(out, axis=0)
+    return out
+
+
 def pose_matrix(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Build ``(..., 4, 4)`` transforms from ``(..., 3)`` positions and ``(..., 3, 3)`` rotations."""
     p = np.asarray(position, dtype=np.float64)

@@ -1,6 +1,6 @@
 """The words of an augmentation, defined once: segment kinds, refusal reasons, parse anchors, motion
-planners, where an output's robot points came from, the checks of a source's own dock, and the
-written datasets' compression level.
+planners, where an output's robot points came from, the checks of a source's own dock, the
+contract's point labels and the written datasets' compression level.
 
 StrEnum members compare and serialise as their plain strings, so reports, requests, CLI choices and
 the service's schema all carry the same words. Only the standard library is imported here: the CLI's
@@ -14,6 +14,10 @@ from enum import StrEnum
 #: Blosc zstd level of written datasets' chunks. Level 1: six times faster to encode than level 3 for ~6%
 #: more bytes on point clouds (measured on flower: 4.9 vs 30 ms per 100 frames, ratio 1.47 vs 1.57).
 COMPRESSION_LEVEL = 1
+
+#: point labels of the contract's ``data/point_label``: the scene, the robot (any link); the task's objects
+#: are 2, 3, ... in the order the dataset lists them
+LABEL_SCENE, LABEL_ROBOT = 0, 1
 
 
 class SegmentKind(StrEnum):

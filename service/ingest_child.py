@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 from dockanywhere.core.dataset import DatasetError, open_dataset
 from dockanywhere.core.dataset.audit import check_expanded_size
-from dockanywhere.core.sim.record import sim_attrs
+from dockanywhere.core.dataset.simulated import sim_attrs
 
 from .formats import convert_upload
 from .ingest import DESCRIBE_FILE, METADATA_FILE, RESULT_FILE, UPLOAD_FILE, ZIP_NAME, IngestLimits, IngestRequest

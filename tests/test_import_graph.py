@@ -86,3 +86,36 @@ def test_no_import_cycle():
 
 def test_a_cycle_is_found():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+
+
+SIM = "dockanywhere.core.sim"
+#: the modules that drive the simulator, each for a reason of its own: the augment job's ``validate:
+#: sim`` stage, the experiment and the evaluation job (closed loop), and the ManiSkill importer, which
+#: reads the simulator's own recordings and rebuilds their scene in it. Everything else (the dataset,
+#: the formats, the method, the requests, the service) reads a task's facts from ``core.tasks`` and the
+#: simulator's dataset attribute from ``core.dataset.simulated``.
+SIM_USERS = {
+    "dockanywhere.core.augment.run": {f"{SIM}.validate"},
+    "dockanywhere.core.experiments.docking": {f"{SIM}.dp3_policy", f"{SIM}.envs", f"{SIM}.evaluate", f"{SIM}.record"},
+    "dockanywhere.core.experiments.protocol": {f"{SIM}.envs"},
+    "dockanywhere.core.formats.maniskill": {f"{SIM}.control", f"{SIM}.envs"},
+    "dockanywhere.worker.jobs.evaluate": {f"{SIM}.dp3_policy", f"{SIM}.evaluate"},
+}
+
+
+def _in(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
+def test_only_the_simulators_users_import_it():
+    graph = _graph()
+    users = {m: {d for d in deps if _in(d, SIM)} for m, deps in graph.items() if not _in(m, SIM)}
+    assert {m: d for m, d in users.items() if d} == SIM_USERS
+
+
+def test_the_simulator_imports_neither_the_jobs_nor_the_formats():
+    above = ("dockanywhere.core.augment", "dockanywhere.core.experiments", "dockanywhere.core.formats")
+    above += ("dockanywhere.service", "dockanywhere.worker")
+    graph = _graph()
+    bad = {m: sorted(d for d in deps if any(_in(d, a) for a in above)) for m, deps in graph.items() if _in(m, SIM)}
+    assert not {m: d for m, d in bad.items() if d}

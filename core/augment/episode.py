@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import frames
 from ..dataset import SourceDataset
+from ..dataset.simulated import recorded_crop
 from ..docks.calibration import Calibration, CalibrationConfig, calibrate
 from ..docks.feasibility import Infeasible
 from ..docks.placements import check_placement, is_identity, object_motions, placement_proposals, placement_report
@@ -71,15 +72,6 @@ def rounded_dock(dock) -> tuple[float, float, float]:
     """A dock ``(3,)`` as the report writes it: ``(x m, y m, yaw rad)`` to 6 decimals."""
     x, y, yaw = (round(float(v), 6) for v in dock)
     return x, y, yaw
-
-
-def recorded_crop(path) -> tuple[np.ndarray, np.ndarray] | None:
-    """The workspace box ``(low (3,), high (3,))`` world m a simulator recording was cropped with,
-    or None when the dataset does not say (its episodes' points then bound the crop)."""
-    from ..sim.record import sim_attrs  # the simulator itself is not imported
-
-    ws = (sim_attrs(path) or {}).get("workspace")
-    return None if ws is None else (np.asarray(ws["low"], dtype=np.float64), np.asarray(ws["high"], dtype=np.float64))
 
 
 class EpisodeAugmenter:

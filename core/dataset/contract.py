@@ -39,7 +39,13 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-from dockanywhere.core.frames import ROTATION_DIMS, matrix_to_rotation, pose_matrix, rotation_to_matrix
+from dockanywhere.core.frames import (
+    ROTATION_DIMS,
+    encode_rotations,
+    matrix_to_rotation,
+    pose_matrix,
+    rotation_to_matrix,
+)
 
 from .errors import DatasetError, check_rotation, column_range, floats, key_prefix, only_keys
 from .extensions import CARRIED, extension_paths, merge_extensions, split_extensions
@@ -173,6 +179,17 @@ class ColumnLayout:
         ``(..., 3, 3)`` (``poses(rows)[..., :3, :3]``) when the caller has them, to save decoding.
         """
         return self.with_poses64(rows, poses, rotation, decoded).astype(np.float32)
+
+    def rows(self, world_T_ee: np.ndarray, gripper: np.ndarray, rotation: str) -> np.ndarray:
+        """Rows ``(T, width) float32`` from end-effector poses ``(T, 4, 4)`` (world, m) and the gripper
+        columns ``(T,)`` or ``(T, G)``; rotations in ``rotation``, continuous along time
+        (:func:`~dockanywhere.core.frames.encode_rotations`), other columns zero."""
+        P = np.asarray(world_T_ee, dtype=np.float64)
+        out = np.zeros((len(P), self.width))
+        out[:, self.pos[0] : self.pos[1]] = P[:, :3, 3]
+        out[:, self.rot[0] : self.rot[1]] = encode_rotations(P[:, :3, :3], rotation)
+        out[:, self.gripper[0] : self.gripper[1]] = np.asarray(gripper, dtype=np.float64).reshape(len(P), -1)
+        return out.astype(np.float32)
 
     def gripper_values(self, rows: np.ndarray) -> np.ndarray:
         """First gripper column of rows ``(..., D)`` -> ``(...,)`` (same dtype as rows)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ..tasks import observed_tasks
+
 _COUNTS = (
     "--source-episodes",
     "--train-docks",
@@ -21,7 +23,14 @@ def register(subparsers) -> dict:
     d = sub.add_parser(
         "docking", help="DP3 with and without DockAnywhere data, at unseen docks, on demo and new scenes"
     )
-    d.add_argument("--task", default="PickCube-v1", help="PickCube-v1, StackCube-v1 or LiftPegUpright-v1")
+    tasks = observed_tasks()
+    d.add_argument(
+        "--task",
+        default=tasks[0],
+        choices=tasks,
+        metavar="TASK",
+        help=f"{', '.join(tasks)}: the tasks whose success a point-cloud policy can be judged by",
+    )
     d.add_argument(
         "--scale",
         choices=["smoke", "cpu", "paper"],

@@ -19,7 +19,8 @@ Protocol per task (:mod:`.protocol` holds the constants, the scales and the dock
 5. evaluate every model closed loop at the source dock and every unseen dock, each on every scene:
    ``demo`` (the recorded seeds: exactly a demo's layout), ``new`` (fresh seeds of the seed range,
    ``dev`` or ``final``) and optionally ``near`` (a demo layout with every object moved within 2 cm and
-   15 deg); success as :data:`~.protocol.TASK_SUCCESS` says.
+   15 deg); success as the task's registry entry says
+   (:attr:`~dockanywhere.core.tasks.TaskSpec.observed_success`).
 
 Outputs in ``out``: ``results.json`` (protocol, one row per episode, cells with Wilson intervals, the
 endpoints E1 and E2 with bootstrap intervals), ``results.md`` and ``success_vs_distance.png``
@@ -101,7 +102,8 @@ def _record_source(exp: DockingExperiment, out: Path, env) -> tuple[Path, dict]:
 def _scenes(exp: DockingExperiment, rec: dict, env) -> list[Scene]:
     """The evaluation scenes, in order: demo, new, then near (the demo seeds with objects moved)."""
     from dockanywhere.core import frames
-    from dockanywhere.core.sim.envs import NOMINAL_DOCK, object_pose, reset, task_spec
+    from dockanywhere.core.sim.envs import NOMINAL_DOCK, object_pose, reset
+    from dockanywhere.core.tasks import task_spec
 
     demo = [int(s) for s in rec["seeds"][: exp.demo_scenes]]
     new = new_scene_seeds(exp)

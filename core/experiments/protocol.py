@@ -24,6 +24,7 @@ import numpy as np
 
 from ..docks import defaults
 from ..policies.dp3.configuration import CPU_OVERRIDES
+from ..tasks import TASKS, observed_tasks
 
 ARMS = ("dp3", "dp3+translation", "dp3+dockanywhere", "dp3+placements", "dp3+dockanywhere+placements")
 DOCK_CONDITIONS = ("source", "unseen_near", "unseen_far")
@@ -37,10 +38,6 @@ ENDPOINTS = {
 }
 UNSEEN = ("unseen_near", "unseen_far")
 _RANGE_GAP = 10_000
-#: what success means per task, decidable from the policy's observations (see core.sim.success):
-#: PickCube's goal is hidden from the cameras and absent from the state, so its success is the
-#: paper's pick-up (grasped and lifted >= 5 cm); StackCube and LiftPegUpright need only what is seen
-TASK_SUCCESS = {"PickCube-v1": "lift", "StackCube-v1": "task", "LiftPegUpright-v1": "task"}
 #: the centre the docks turn about (the table's, where every task's objects are drawn), world xy m
 WORKSPACE_CENTRE = (0.0, 0.0)
 #: points per frame the source demos are recorded with (each arm's training subsamples them)
@@ -166,8 +163,8 @@ class DockingExperiment:
     bootstrap_seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.task not in TASK_SUCCESS:
-            raise ValueError(f"task: one of {', '.join(TASK_SUCCESS)}, got {self.task!r}")
+        if self.task not in observed_tasks():
+            raise ValueError(f"task: one of {', '.join(observed_tasks())}, got {self.task!r}")
         for name in _COUNTS:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
@@ -206,7 +203,7 @@ class DockingExperiment:
 
     @property
     def success(self) -> str:
-        return TASK_SUCCESS[self.task]
+        return str(TASKS[self.task].observed_success)
 
     def cell_episodes(self) -> dict[tuple[str, str], int]:
         """Episodes per (arm, dock_condition, scene) cell, over the train seeds: (condition, scene) -> count."""

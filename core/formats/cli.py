@@ -59,7 +59,7 @@ def register(sub) -> dict:
 
 
 def import_config(args):
-    from dockanywhere.core.sim.observe import Workspace
+    from dockanywhere.core.dataset.clouds import Workspace
 
     from .config import ImportConfig
 

@@ -1,7 +1,7 @@
 """Per-frame point clouds from a foreign recording, cropped and sampled as ``sim record`` does.
 
 Each frame's valid points inside the world-frame workspace box are reduced to ``N`` by
-farthest point sampling (the simulator recorder's :func:`~dockanywhere.core.sim.observe.fps_indices`),
+farthest point sampling (:func:`~dockanywhere.core.dataset.clouds.fps_indices`, as the simulator recorder does),
 so an imported dataset has the same kind of cloud as one recorded here.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from dockanywhere.core.dataset import DatasetError
-from dockanywhere.core.sim.observe import Workspace, fps_indices
+from dockanywhere.core.dataset.clouds import Workspace, fps_indices
 from tqdm import tqdm
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from dockanywhere.core.dataset import ActionLayout, ColumnLayout
+from dockanywhere.core.dataset.clouds import Workspace
 from dockanywhere.core.frames import ROTATION_DIMS
-from dockanywhere.core.sim.observe import Workspace
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import zarr
 from dockanywhere.core.dataset import DatasetError, SourceDataset, open_dataset
-from dockanywhere.core.sim.record import SIM_ATTR
+from dockanywhere.core.dataset.simulated import SIM_ATTR
 from tqdm import tqdm
 
 from .lerobot_stats import DatasetStats, stat_columns

@@ -40,15 +40,15 @@ from dockanywhere.core.dataset import (
     ObjectSpec,
     RobotSpec,
 )
-from dockanywhere.core.sim.control import gripper_from_sim, pd_ee_pose_target, pose_rows
-from dockanywhere.core.sim.observe import ARM_DOF, LABEL_ROBOT
+from dockanywhere.core.sim.control import gripper_from_sim, pd_ee_pose_target
+from dockanywhere.core.tasks import ARM_DOF, ROBOT_UID, task_of_env
+from dockanywhere.core.vocabulary import LABEL_ROBOT
 from tqdm import tqdm
 
 from .clouds import sample_frames
 from .config import ImportConfig, sim_layout
 from .hdf5 import group_keys, open_h5, read
 
-ROBOT_UID = "panda"
 ABSOLUTE_EE_MODE = "pd_ee_pose"
 POINTCLOUD_HINT = "(record with obs_mode='pointcloud')"
 
@@ -174,9 +174,9 @@ def _episode(f, key: str, control_mode: str, scene: Scene, cfg: ImportConfig, la
     command = gripper_from_sim(actions[:, -1])  # contract values, default -1 open, +1 closed
     last = np.concatenate([[gripper_from_sim(np.array(1.0))], command[:-1]])  # frame 0: open
     opening = qpos[:T, ARM_DOF:].sum(axis=1)
-    state = pose_rows(tcp[:T], np.stack([last, opening], axis=1), state_layout, cfg.rotation)
+    state = state_layout.rows(tcp[:T], np.stack([last, opening], axis=1), cfg.rotation)
     targets = pd_ee_pose_target(actions[:, :6], world_T_base) if control_mode == ABSOLUTE_EE_MODE else tcp[1:]
-    action = pose_rows(targets, command, action_layout, cfg.rotation)
+    action = action_layout.rows(targets, command, cfg.rotation)
     yaw = float(np.arctan2(world_T_base[1, 0], world_T_base[0, 0]))
     return {
         "point_cloud": points,
@@ -186,13 +186,6 @@ def _episode(f, key: str, control_mode: str, scene: Scene, cfg: ImportConfig, la
         "joint_pos": qpos[:T, :ARM_DOF].astype(np.float32),
         "base_pose": np.array([world_T_base[0, 3], world_T_base[1, 3], yaw]),
     }
-
-
-def task_name(env_id: str) -> str:
-    """The task a dock env id stands for (``PickCubeDock-v1`` -> ``PickCube-v1``), else the id itself."""
-    from dockanywhere.core.sim.envs import TASKS
-
-    return next((t for t, s in TASKS.items() if s.dock_env_id == env_id), env_id)
 
 
 def import_maniskill(
@@ -227,7 +220,7 @@ def import_maniskill(
         scene = rebuild_scene(env_info)
         layouts = sim_layout(cfg.rotation)
         first = f"traj_{episodes[0]['episode_id']}"
-        task = task_name(env_info["env_id"])
+        task = task_of_env(env_info["env_id"])
         attrs = DatasetAttrs(
             rotation=cfg.rotation,
             state=layouts[0],
@@ -260,7 +253,7 @@ def _mark_simulated(out, task: str, env_info: dict, cfg: ImportConfig) -> None:
     """The ``dockanywhere_sim`` attribute ``sim record`` writes, so replay and ``validate: sim`` find the
     task and the crop box."""
     import zarr
-    from dockanywhere.core.sim.record import SIM_ATTR
+    from dockanywhere.core.dataset.simulated import SIM_ATTR
 
     sim = {
         "task": task,

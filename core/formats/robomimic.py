@@ -33,7 +33,6 @@ from pathlib import Path
 import numpy as np
 from dockanywhere.core import frames
 from dockanywhere.core.dataset import DatasetAttrs, DatasetError, DatasetWriter, RobotSpec
-from dockanywhere.core.sim.control import pose_rows
 from tqdm import tqdm
 
 from .clouds import sample_frames
@@ -142,9 +141,9 @@ def _demo(f, demo: str, cfg: ImportConfig, layouts) -> dict:
     last = np.concatenate([[-1.0], command[:-1]])  # frame 0: open
     opening = fingers[:, 0] - fingers[:, -1] if fingers.shape[1] > 1 else fingers[:, 0]
     state_layout, action_layout = layouts
-    state = pose_rows(ee, np.stack([last, opening], axis=1), state_layout, cfg.rotation)
+    state = state_layout.rows(ee, np.stack([last, opening], axis=1), cfg.rotation)
     targets = np.concatenate([ee[1:], ee[-1:]], axis=0)
-    action = pose_rows(targets, command, action_layout, cfg.rotation)
+    action = action_layout.rows(targets, command, cfg.rotation)
     return {
         "point_cloud": _points(f, demo, T, cfg),
         "state": state,

@@ -25,10 +25,8 @@ import open3d as o3d
 
 from .. import frames
 from ..neighbours import nearest_within
+from ..vocabulary import LABEL_ROBOT, LABEL_SCENE
 from .segments import gripper_events
-
-LABEL_SCENE = 0
-LABEL_ROBOT = 1
 
 
 @dataclass(frozen=True)

@@ -21,13 +21,14 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, get_args
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
 from ..docks import defaults
 from ..parsing import defaults as parse_defaults
 from ..synthesis import defaults as frame_defaults
+from ..tasks import TASKS
 from ..vocabulary import COMPRESSION_LEVEL, Anchor, Planner, RobotPoints
 from .fields import NO_TEXT, Dock, Number, Seed, SimTask, check_range
 
@@ -278,7 +279,7 @@ class AugmentRequest(BaseModel):
             return None
         task = self.options.sim_task
         if task is None:
-            from ..sim.record import sim_attrs  # the simulator itself is not imported
+            from ..dataset.simulated import sim_attrs
 
             task = (sim_attrs(source_path) or {}).get("task")
         if task is None:
@@ -291,11 +292,11 @@ class AugmentRequest(BaseModel):
 
 @dataclass(frozen=True)
 class SimValidation:
-    """Replay the augmented episodes in ManiSkill task ``task`` (a ``core.sim.envs.TASKS`` id) and keep
-    the successes."""
+    """Replay the augmented episodes in ManiSkill task ``task`` (a :data:`~dockanywhere.core.tasks.TASKS` id)
+    and keep the successes."""
 
     task: str
 
     def __post_init__(self) -> None:
-        if self.task not in get_args(SimTask):
-            raise ValueError(f"options.sim_task: unknown task {self.task!r} (known: {', '.join(get_args(SimTask))})")
+        if self.task not in TASKS:
+            raise ValueError(f"options.sim_task: unknown task {self.task!r} (known: {', '.join(TASKS)})")

@@ -7,9 +7,11 @@ schema without the method's dependencies.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BeforeValidator, Field, ValidationError
+
+from ..tasks import TASKS
 
 # Strict: "0.1" (a string) is refused rather than coerced; NaN and inf are refused.
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -32,10 +34,12 @@ Seed = Annotated[int, Field(ge=0, le=2**31 - 1), NO_TEXT]
 #: a world base pose: x m, y m, yaw rad
 Dock = tuple[Number, Number, Number]
 
-# core.sim.envs.TASKS, spelt out: the API does not import the simulator (a test keeps the two equal)
-SimTask = Literal[
-    "PickCube-v1", "StackCube-v1", "PushCube-v1", "PullCube-v1", "LiftPegUpright-v1", "PegInsertionSide-v1"
-]
+# a task of the registry (core.tasks): a Literal of its names, so the schema lists them; the type checker
+# cannot read a Literal built at run time and sees the names as strings
+if TYPE_CHECKING:
+    SimTask = str
+else:
+    SimTask = Literal[tuple(TASKS)]
 
 
 def check_range(v: tuple[float, float], name: str) -> tuple[float, float]:

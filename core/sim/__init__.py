@@ -11,8 +11,6 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "TASKS": "envs",
-    "TaskSpec": "envs",
     "CameraSetup": "envs",
     "NOMINAL_DOCK": "envs",
     "make_env": "envs",

@@ -11,6 +11,7 @@ import argparse
 import json
 
 from ..request.flags import ints
+from ..tasks import TASKS
 from ..vocabulary import SegmentKind
 
 
@@ -22,12 +23,15 @@ def _dock(text: str) -> tuple[float, float, float]:
     return x, y, yaw
 
 
+TASK_HELP = f"the ManiSkill task: {', '.join(TASKS)}"
+
+
 def register(subparsers) -> dict:
     """Add the ``sim`` command (with ``record``, ``replay``, ``eval``); returns its handler."""
     p = subparsers.add_parser("sim", help="ManiSkill: record expert demos, replay datasets, evaluate policies")
     sub = p.add_subparsers(dest="sim_command", required=True)
     r = sub.add_parser("record", help="record scripted-expert demonstrations at one dock")
-    r.add_argument("--task", required=True, help="PickCube-v1, StackCube-v1, PushCube-v1, PullCube-v1, ...")
+    r.add_argument("--task", required=True, choices=TASKS, metavar="TASK", help=TASK_HELP)
     r.add_argument("--episodes", type=int, default=10)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", required=True, help="output zarr directory")
@@ -45,7 +49,7 @@ def register(subparsers) -> dict:
     r.add_argument("--overwrite", action="store_true")
     r = sub.add_parser("replay", help="replay a dataset open loop: success, Chamfer and accuracy per episode")
     r.add_argument("dataset")
-    r.add_argument("--task", required=True)
+    r.add_argument("--task", required=True, choices=TASKS, metavar="TASK", help=TASK_HELP)
     r.add_argument("--report", help="write the JSON report here")
     r.add_argument("--episodes", type=ints, metavar="I,J,...")
     r.add_argument(
@@ -58,7 +62,7 @@ def register(subparsers) -> dict:
     )
     r.add_argument("--no-progress", action="store_true", help="no per-episode progress on stderr")
     r = sub.add_parser("eval", help="success table of a policy at docking points")
-    r.add_argument("--task", required=True)
+    r.add_argument("--task", required=True, choices=TASKS, metavar="TASK", help=TASK_HELP)
     r.add_argument("checkpoint", nargs="?", help="a DP3 run directory (or unpacked checkpoint.zip): --policy dp3")
     r.add_argument(
         "--policy",
@@ -82,7 +86,7 @@ def register(subparsers) -> dict:
     r.add_argument("source")
     r.add_argument("augmented")
     r.add_argument("report", help="the augment report")
-    r.add_argument("--task", required=True)
+    r.add_argument("--task", required=True, choices=TASKS, metavar="TASK", help=TASK_HELP)
     r.add_argument("--episode", type=int, default=0, help="output episode")
     r.add_argument("--frame", type=int, help="output frame (default: the middle of its first skill)")
     r.add_argument("--out", required=True)

@@ -77,40 +77,12 @@ def pd_ee_pose_target(action: np.ndarray, world_T_base: np.ndarray) -> np.ndarra
     return base_to_world(B, world_T_base)
 
 
-def encode_rotations(R: np.ndarray, code: str) -> np.ndarray:
-    """Rotations ``(T, 3, 3)`` -> ``(T, k) float64`` in ``code``, continuous along time.
-
-    Quaternion signs follow the previous frame and Euler angles are unwrapped, so a
-    policy never sees a jump where the rotation itself is smooth.
-    """
-    out = frames.matrix_to_rotation(np.asarray(R, dtype=np.float64), code)
-    if code.startswith("quat") and len(out) > 1:
-        flips = np.sign(np.sum(out[1:] * out[:-1], axis=1))
-        flips[flips == 0] = 1.0
-        out[1:] *= np.cumprod(flips)[:, None]
-    elif code.startswith("euler"):
-        out = np.unwrap(out, axis=0)
-    return out
-
-
 def action_rows(world_T_target: np.ndarray, gripper: np.ndarray, attrs) -> np.ndarray:
     """Contract action rows ``(T, Da) float32`` from world targets ``(T, 4, 4)`` and gripper ``(T,)``.
 
     attrs: the dataset's DatasetAttrs (absolute actions); Da = ``attrs.action.width``.
     """
-    return pose_rows(world_T_target, gripper, attrs.action, attrs.rotation)
-
-
-def pose_rows(world_T_ee: np.ndarray, gripper: np.ndarray, layout, rotation: str) -> np.ndarray:
-    """Rows ``(T, layout.width) float32`` with pos/rot from ``world_T_ee (T, 4, 4)`` and the
-    gripper columns from ``gripper`` ``(T,)`` or ``(T, G)``; ``layout`` a ColumnLayout."""
-    P = np.asarray(world_T_ee, dtype=np.float64)
-    rows = np.zeros((len(P), layout.width))
-    rows[:, layout.pos[0] : layout.pos[1]] = P[:, :3, 3]
-    rows[:, layout.rot[0] : layout.rot[1]] = encode_rotations(P[:, :3, :3], rotation)
-    g = np.asarray(gripper, dtype=np.float64)
-    rows[:, layout.gripper[0] : layout.gripper[1]] = g.reshape(len(P), -1)
-    return rows.astype(np.float32)
+    return attrs.action.rows(world_T_target, gripper, attrs.rotation)
 
 
 def sim_action(rows: np.ndarray, attrs, world_T_base: np.ndarray) -> np.ndarray:

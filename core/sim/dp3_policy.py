@@ -121,9 +121,8 @@ def untrained_dp3(attrs: DatasetAttrs, preset: str = "simple_dp3", seed: int = 0
     poses 0.1 m around a point 15 cm above the table, pointing down (states and actions). ``attrs``: the
     contract layout its states and actions follow (rot6d rotation columns)."""
     import torch
+    from dockanywhere.core.dataset.clouds import Workspace
     from dockanywhere.core.policies.dp3 import DP3Policy, MinMaxNormalizer, make_config
-
-    from .observe import Workspace
 
     torch.manual_seed(seed)
     Ds, Da = attrs.state.width, attrs.action.width

@@ -13,7 +13,7 @@ Frames (conventions of :mod:`dockanywhere.core.frames`):
   poses cameras with (x forward, y left, z up); :func:`sapien_from_cv` converts.
 
 The dock variant of task ``PickCube-v1`` is registered as ``PickCubeDock-v1`` (and so on,
-:data:`TASKS`). It places the base after the task's own ``_initialize_episode``, so the
+:data:`~dockanywhere.core.tasks.TASKS`). It places the base after the task's own ``_initialize_episode``, so the
 task's randomisation (object poses, joint noise) is that of the original task for a seed,
 whatever the dock; ``reset(options={"dock": (x, y, yaw)})`` moves it per episode.
 """
@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from dockanywhere.core import frames
 from dockanywhere.core.dataset import CameraSpec
+from dockanywhere.core.tasks import TASKS, TaskSpec, task_spec
 
 #: ManiSkill's own base placement for the Panda in the table-top tasks (x, y m, yaw rad)
 NOMINAL_DOCK = (-0.615, 0.0, 0.0)
@@ -39,69 +40,6 @@ REFERENCE_UID = "dock_camera_reference"
 # OpenCV camera axes expressed in SAPIEN's camera frame (x forward, y left, z up):
 # cv x (right) = -y_s, cv y (down) = -z_s, cv z (forward) = +x_s.
 _S_R_CV = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """One supported task.
-
-    name: ManiSkill env id; base: ``module:Class`` of the task; objects: ``(name, env
-    attribute)`` per task object, labelled 2, 3, ... in this order; max_steps: step cap for
-    experts and evaluation (20 Hz control); reconfigure: the scene's geometry is drawn from
-    the seed when it is built (PegInsertionSide's peg and hole sizes), so every seeded reset
-    must rebuild it. goals: ``(env attribute, object name)`` per task goal that belongs to an object:
-    when a placement moves the object, the goal moves with it (PickCube's goal site is where the
-    demonstration carries the cube, PushCube's target where it pushes it).
-    """
-
-    name: str
-    base: str
-    objects: tuple[tuple[str, str], ...]
-    max_steps: int = 200
-    reconfigure: bool = False
-    goals: tuple[tuple[str, str], ...] = ()
-
-    @property
-    def dock_env_id(self) -> str:
-        stem, version = self.name.rsplit("-", 1)
-        return f"{stem}Dock-{version}"
-
-    def object_labels(self) -> dict[str, int]:
-        """Object name -> point label (2, 3, ...)."""
-        return {name: 2 + i for i, (name, _) in enumerate(self.objects)}
-
-
-_TT = "mani_skill.envs.tasks.tabletop"
-TASKS: dict[str, TaskSpec] = {
-    t.name: t
-    for t in (
-        TaskSpec(
-            "PickCube-v1", f"{_TT}.pick_cube:PickCubeEnv", (("cube", "cube"),), 160, goals=(("goal_site", "cube"),)
-        ),
-        TaskSpec("StackCube-v1", f"{_TT}.stack_cube:StackCubeEnv", (("cubeA", "cubeA"), ("cubeB", "cubeB")), 220),
-        TaskSpec(
-            "PushCube-v1", f"{_TT}.push_cube:PushCubeEnv", (("cube", "obj"),), 160, goals=(("goal_region", "cube"),)
-        ),
-        TaskSpec(
-            "PullCube-v1", f"{_TT}.pull_cube:PullCubeEnv", (("cube", "obj"),), 160, goals=(("goal_region", "cube"),)
-        ),
-        TaskSpec("LiftPegUpright-v1", f"{_TT}.lift_peg_upright:LiftPegUprightEnv", (("peg", "peg"),), 220),
-        TaskSpec(
-            "PegInsertionSide-v1",
-            f"{_TT}.peg_insertion_side:PegInsertionSideEnv",
-            (("peg", "peg"), ("box", "box")),
-            260,
-            reconfigure=True,
-        ),
-    )
-}
-
-
-def task_spec(task: str) -> TaskSpec:
-    """The TaskSpec of ``task`` (a ManiSkill id such as ``PickCube-v1``); ValueError if unknown."""
-    if task not in TASKS:
-        raise ValueError(f"unknown task {task!r} (known: {', '.join(TASKS)})")
-    return TASKS[task]
 
 
 def sapien_from_cv(world_T_cv: np.ndarray) -> np.ndarray:

@@ -41,12 +41,14 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.dataset import DatasetAttrs, SourceDataset, open_dataset
+from dockanywhere.core.dataset.clouds import Workspace
+from dockanywhere.core.tasks import task_spec
 from pydantic import BaseModel, ConfigDict, SerializerFunctionWrapHandler, model_serializer
 
 from .control import action_rows, sim_action
-from .envs import OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, placement_of, reset, task_spec
+from .envs import OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, placement_of, reset
 from .expert import OPEN, ScriptedExpert
-from .observe import Observer, Workspace, contract_attrs
+from .observe import Observer, contract_attrs
 from .success import SUCCESS_MODES, TASK, SuccessCheck
 
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from dockanywhere.core import frames
+from dockanywhere.core.tasks import task_spec
 from scipy.spatial.transform import Rotation, Slerp
 
 from .envs import _np, base_pose, object_pose, tcp_pose
@@ -240,14 +241,10 @@ def peg_insertion_side(s: Scene) -> Plan:
     yield Waypoint(tcp_for(goal @ back), CLOSED, step=0.003, hold=6)
 
 
-EXPERTS: dict[str, Callable[[Scene], Plan]] = {
-    "PickCube-v1": pick_cube,
-    "StackCube-v1": stack_cube,
-    "PushCube-v1": push_cube,
-    "PullCube-v1": pull_cube,
-    "LiftPegUpright-v1": lift_peg_upright,
-    "PegInsertionSide-v1": peg_insertion_side,
-}
+def expert_plan(task: str, scene: Scene) -> Plan:
+    """The scripted plan of ``task`` (its registry entry names the function here) in ``scene``."""
+    plan: Callable[[Scene], Plan] = globals()[task_spec(task).expert]
+    return plan(scene)
 
 
 class Jitter:
@@ -302,7 +299,7 @@ class ScriptedExpert:
         if style not in STYLES:
             raise ValueError(f"expert style must be one of {', '.join(STYLES)}, got {style!r}")
         self.scene = Scene(env, CONTINUOUS if style == CONTINUOUS else STEPWISE)
-        self.plan = EXPERTS[task](self.scene)
+        self.plan = expert_plan(task, self.scene)
         self.jitter = Jitter(seed) if style == TELEOP else None
         self.queue: deque[tuple[np.ndarray, float]] = deque()
         self.target = self.scene.tcp()

@@ -16,42 +16,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import fpsample
 import numpy as np
 from dockanywhere.core.dataset import ActionLayout, ColumnLayout, DatasetAttrs, ObjectSpec, RobotSpec
+from dockanywhere.core.dataset.clouds import Workspace, fps_indices
 from dockanywhere.core.frames import ROTATION_DIMS
+from dockanywhere.core.tasks import ARM_DOF, TaskSpec
+from dockanywhere.core.vocabulary import LABEL_ROBOT
 
-from .control import pose_rows
-from .envs import CAMERA_UID, TaskSpec, _np, tcp_pose
-
-LABEL_SCENE, LABEL_ROBOT = 0, 1
-ARM_DOF = 7
-
-
-@dataclass(frozen=True)
-class Workspace:
-    """Axis-aligned crop box in the world, ``low``/``high`` ``(3,)`` metres.
-
-    The default keeps the table-top work area and the arm above it; it drops the table
-    surface (z < 5 mm), the ground and the robot's base column (x < -0.45 m), as DP3 does.
-    """
-
-    low: tuple[float, float, float] = (-0.45, -0.5, 0.005)
-    high: tuple[float, float, float] = (0.45, 0.5, 0.8)
-
-    def __post_init__(self) -> None:
-        lo, hi = np.asarray(self.low, dtype=np.float64), np.asarray(self.high, dtype=np.float64)
-        if lo.shape != (3,) or hi.shape != (3,) or np.any(hi <= lo):
-            raise ValueError(f"workspace: need low < high, 3 values each, got {self.low} {self.high}")
-        object.__setattr__(self, "low", tuple(lo.tolist()))
-        object.__setattr__(self, "high", tuple(hi.tolist()))
-
-    def mask(self, xyz: np.ndarray) -> np.ndarray:
-        """``(..., 3)`` world points -> ``(...,) bool``, True inside the box."""
-        return np.all((xyz >= self.low) & (xyz <= self.high), axis=-1)
-
-    def to_dict(self) -> dict:
-        return {"low": list(self.low), "high": list(self.high)}
+from .envs import CAMERA_UID, _np, tcp_pose
 
 
 def contract_attrs(
@@ -134,23 +106,6 @@ def full_cloud(obs: dict, lut: np.ndarray, workspace: Workspace, uid: str = CAME
     return Cloud(xyzw[keep, :3], rgb[keep], lut[np.clip(seg[keep], 0, len(lut) - 1)])
 
 
-def fps_indices(xyz: np.ndarray, n: int) -> np.ndarray:
-    """``(n,) int64`` farthest-point sample of ``xyz`` ``(M, 3)``, starting at index 0.
-
-    With fewer than ``n`` points every point is kept and the sample is padded by repeating
-    it (the contract needs a fixed N); an empty cloud is a ValueError.
-    """
-    M = len(xyz)
-    if M == 0:
-        raise ValueError("point cloud: no point inside the workspace box")
-    if n >= M:
-        return np.resize(np.arange(M), n)
-    return np.asarray(
-        fpsample.bucket_fps_kdline_sampling(np.ascontiguousarray(xyz, dtype=np.float32), n, h=5, start_idx=0),
-        dtype=np.int64,
-    )
-
-
 def sample_cloud(cloud: Cloud, n: int, rgb: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """``(N, 3|6) float32`` points (xyz [+ rgb 0-255]) and ``(N,) uint8`` labels."""
     idx = fps_indices(cloud.xyz, n)
@@ -173,9 +128,8 @@ def joint_positions(env) -> np.ndarray:
 
 def state_row(env, attrs: DatasetAttrs, last_command: float) -> np.ndarray:
     """``(Ds,) float32`` state: world TCP pose per ``attrs.state``, last gripper command, opening."""
-    return pose_rows(tcp_pose(env)[None], np.array([[last_command, finger_opening(env)]]), attrs.state, attrs.rotation)[
-        0
-    ]
+    grip = np.array([[last_command, finger_opening(env)]])
+    return attrs.state.rows(tcp_pose(env)[None], grip, attrs.rotation)[0]
 
 
 @dataclass

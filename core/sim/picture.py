@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 from dockanywhere.core.dataset import open_dataset
+from dockanywhere.core.dataset.clouds import Workspace
 from dockanywhere.core.report import EpisodeReport, OutputSegment
 
 from .control import sim_action
 from .envs import CameraSetup, base_pose, make_env, placement_of, reset
-from .observe import Observer, Workspace
+from .observe import Observer
 
 
 def rendered_cloud(dataset, index: int, frame: int, task: str) -> np.ndarray:

@@ -11,7 +11,6 @@ of edited data do not hinge on the very last step.
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -20,14 +19,16 @@ from pathlib import Path
 import numpy as np
 import zarr
 from dockanywhere.core.dataset import DatasetWriter
+from dockanywhere.core.dataset.clouds import Workspace
+from dockanywhere.core.dataset.simulated import SIM_ATTR
+from dockanywhere.core.tasks import task_spec
 
 from .control import action_rows, sim_action
-from .envs import NOMINAL_DOCK, OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, reset, task_spec
+from .envs import NOMINAL_DOCK, OBS_RGB, OBS_XYZ, CameraSetup, base_pose, camera_params, make_env, reset
 from .expert import OPEN, STEPWISE, ScriptedExpert
-from .observe import Observer, Workspace, contract_attrs
+from .observe import Observer, contract_attrs
 
 #: root attribute (beside ``dockanywhere``) describing how a sim dataset was made
-SIM_ATTR = "dockanywhere_sim"
 
 
 def _success(info: dict) -> bool:
@@ -196,11 +197,3 @@ def record(
         "seconds": round(time.perf_counter() - t0, 2),
         "complete": len(tried.kept) == episodes,
     }
-
-
-def sim_attrs(path: str | os.PathLike[str]) -> dict | None:
-    """The ``dockanywhere_sim`` attribute of a dataset, or None (augmented outputs do not carry it)."""
-    try:
-        return dict(zarr.open_group(str(path), mode="r").attrs.get(SIM_ATTR) or {}) or None
-    except Exception:
-        return None

@@ -19,6 +19,9 @@ from pathlib import Path
 import numpy as np
 from dockanywhere.core.atomic import write_json_atomic
 from dockanywhere.core.dataset import SourceDataset, open_dataset
+from dockanywhere.core.dataset.clouds import Workspace
+from dockanywhere.core.dataset.simulated import sim_attrs
+from dockanywhere.core.tasks import task_spec
 
 from .control import sim_action
 from .envs import (
@@ -31,12 +34,11 @@ from .envs import (
     placement_of,
     reference_scale,
     reset,
-    task_spec,
     tcp_pose,
 )
 from .metrics import FidelityAccumulator, Rendered, error_stats_deg, error_stats_mm
-from .observe import Observer, Workspace, joint_positions, sample_cloud
-from .record import _success, sim_attrs
+from .observe import Observer, joint_positions, sample_cloud
+from .record import _success
 
 #: the margin (m) around the dataset's own points when they are the only bound of its crop: wide
 #: enough for depth quantisation (~1 mm), narrow enough to leave out the table top below the

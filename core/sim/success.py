@@ -13,11 +13,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from dockanywhere.core.tasks import LIFT, SUCCESS_MODES, TASK
 
 from .envs import object_pose
 
-TASK, LIFT = "task", "lift"
-SUCCESS_MODES = (TASK, LIFT)
 #: height gain of a lifted object, metres (the paper's pick-up tasks)
 LIFT_M = 0.05
 

@@ -23,10 +23,11 @@ from dockanywhere.core.dataset import DatasetError, DatasetWriter, Episode, Sour
 from dockanywhere.core.docks.feasibility import simulation_summary
 from dockanywhere.core.errors import AugmentError
 from dockanywhere.core.report import AugmentReport, EpisodeReport, Refusal, SimulationCounts, parse_report
+from dockanywhere.core.tasks import task_spec
 from dockanywhere.core.vocabulary import RefusalReason
 
 from .control import sim_action
-from .envs import base_pose, make_env, placement_of, reset, task_spec
+from .envs import base_pose, make_env, placement_of, reset
 from .record import _success
 
 #: the observation mode of validation: success only, no camera rendered

@@ -37,10 +37,9 @@ import numpy as np
 from .. import frames
 from ..dataset.contract import DatasetAttrs
 from ..dataset.reader import Episode
-from ..parsing.objects import LABEL_ROBOT
 from ..parsing.parse import ParsedEpisode
 from ..robot import RobotModel
-from ..vocabulary import RobotPoints, SegmentKind
+from ..vocabulary import LABEL_ROBOT, RobotPoints, SegmentKind
 from .actions import GeneratedActions
 from .point_moves import move_points, move_points_by_link, nearest_sphere_links
 from .robot_points import render_robot_points

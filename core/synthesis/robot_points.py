@@ -32,7 +32,7 @@ import fpsample
 import numpy as np
 
 from .. import frames
-from ..parsing.objects import LABEL_ROBOT
+from ..vocabulary import LABEL_ROBOT
 from . import zbuffer
 
 #: pixels z-buffered at once (frames x image): 2 MB of buffer, which stays in cache from its

@@ -17,12 +17,12 @@ import yaml
 import zarr
 from dockanywhere.core.augment import AugmentConfig, augment
 from dockanywhere.core.dataset import DatasetWriter, ObjectSpec, open_dataset
+from dockanywhere.core.dataset.simulated import SIM_ATTR
 from dockanywhere.core.docks.placements import PlacementSpec
 from dockanywhere.core.docks.proposals import SampleSpec
 from dockanywhere.core.formats.lerobot import EPISODE_ATTRIBUTE, default_task, export_lerobot
 from dockanywhere.core.formats.lerobot_stats import QUANTILE_KEYS, QUANTILES, STAT_KEYS, DatasetStats
 from dockanywhere.core.parsing.parse import ParseConfig, parse_episode
-from dockanywhere.core.sim.record import SIM_ATTR
 
 ROOT = Path(__file__).resolve().parents[3]
 SAMPLES, SPECS = ROOT / "data" / "demogen", ROOT / "tests" / "data" / "demogen"

@@ -23,11 +23,12 @@ from dockanywhere.core.augment import AugmentConfig, augment  # noqa: E402
 from dockanywhere.core.dataset import open_dataset  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
 from dockanywhere.core.sim.control import action_rows, pd_ee_pose_target, sim_action  # noqa: E402
-from dockanywhere.core.sim.envs import OBS_RGB, base_pose, camera_params, make_env, reset, task_spec  # noqa: E402
+from dockanywhere.core.sim.envs import OBS_RGB, base_pose, camera_params, make_env, reset  # noqa: E402
 from dockanywhere.core.sim.expert import ScriptedExpert  # noqa: E402
 from dockanywhere.core.sim.observe import contract_attrs  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
 from dockanywhere.core.synthesis.actions import ActionConfig  # noqa: E402
+from dockanywhere.core.tasks import task_spec  # noqa: E402
 
 pytestmark = pytest.mark.slow
 TASK = "PickCube-v1"

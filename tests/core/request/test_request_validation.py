@@ -4,13 +4,12 @@ the request model, the CLI flags, the service's request body, and the merge of v
 from __future__ import annotations
 
 from pathlib import Path
-from typing import get_args
 
 import pytest
 from dockanywhere.core.cli import augment_request, build_parser, main
 from dockanywhere.core.merge import merge_reports
-from dockanywhere.core.request import AugmentRequest, SimTask, SimValidation
-from dockanywhere.core.sim.envs import TASKS
+from dockanywhere.core.request import AugmentRequest, SimValidation
+from dockanywhere.core.tasks import TASKS
 from dockanywhere.core.vocabulary import RobotPoints
 from dockanywhere.service.schemas.jobs import AugmentJobCreate
 from pydantic import ValidationError
@@ -102,8 +101,13 @@ def test_robot_points_go_from_the_flags_to_the_config_and_a_source_that_cannot_g
     assert list(tmp_path.iterdir()) == []
 
 
-def test_the_api_lists_the_core_tasks():
-    assert get_args(SimTask) == tuple(TASKS)
+def test_the_schema_lists_the_registrys_tasks():
+    from dockanywhere.core.request.evaluate import EvaluateRequest
+
+    schema = EvaluateRequest.model_json_schema()["properties"]["task"]
+    assert schema["enum"] == list(TASKS) and schema["default"] == "PickCube-v1"
+    with pytest.raises(ValidationError, match="Input should be 'PickCube-v1'"):
+        EvaluateRequest.model_validate({"task": "Doom-v1", "docks": [[0, 0, 0]]})
 
 
 def _part(source_episode: int, frames: list[int], succeeded: int, replayed: int) -> dict:

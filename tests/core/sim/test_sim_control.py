@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from dockanywhere.core import frames
 from dockanywhere.core.sim.control import (
-    encode_rotations,
     gripper_from_sim,
     gripper_to_sim,
     pd_ee_pose_action,
@@ -67,7 +66,7 @@ def test_gripper_mapping():
 
 def test_quaternion_rows_stay_continuous():
     R = Rotation.from_euler("z", np.linspace(0, 4 * np.pi, 200)[:, None]).as_matrix()
-    q = encode_rotations(R, "quat_wxyz")
+    q = frames.encode_rotations(R, "quat_wxyz")
     assert np.linalg.norm(np.diff(q, axis=0), axis=1).max() < 0.1
     np.testing.assert_allclose(frames.rotation_to_matrix(q, "quat_wxyz"), R, atol=1e-12)
 

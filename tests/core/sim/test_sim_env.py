@@ -8,6 +8,7 @@ import pytest
 pytest.importorskip("mani_skill")
 
 from dockanywhere.core import frames  # noqa: E402
+from dockanywhere.core.dataset.clouds import Workspace  # noqa: E402
 from dockanywhere.core.robot import RobotModel  # noqa: E402
 from dockanywhere.core.sim.control import pd_ee_pose_action  # noqa: E402
 from dockanywhere.core.sim.envs import (  # noqa: E402
@@ -20,7 +21,7 @@ from dockanywhere.core.sim.envs import (  # noqa: E402
     reset,
     tcp_pose,
 )
-from dockanywhere.core.sim.observe import Workspace, full_cloud, label_lut  # noqa: E402
+from dockanywhere.core.sim.observe import full_cloud, label_lut  # noqa: E402
 
 pytestmark = pytest.mark.slow
 ROTATED = (-0.55, 0.12, 0.45)

@@ -179,8 +179,9 @@ def _without_joints(src, path):
 
 
 def test_reference_camera_sees_the_same_surfaces_denser(ref_env):
+    from dockanywhere.core.dataset.clouds import Workspace
     from dockanywhere.core.sim.envs import REFERENCE_UID, reset
-    from dockanywhere.core.sim.observe import Workspace, full_cloud, label_lut
+    from dockanywhere.core.sim.observe import full_cloud, label_lut
     from scipy.spatial import cKDTree
 
     obs, _ = reset(ref_env, 0, (-0.6, 0.05, 0.2))

@@ -13,10 +13,13 @@ pytest.importorskip("mani_skill")
 
 import zarr  # noqa: E402
 from dockanywhere.core.dataset import DatasetWriter, open_dataset  # noqa: E402
-from dockanywhere.core.sim.envs import CameraSetup, make_env, task_spec  # noqa: E402
-from dockanywhere.core.sim.observe import Workspace, contract_attrs  # noqa: E402
-from dockanywhere.core.sim.record import SIM_ATTR, record  # noqa: E402
+from dockanywhere.core.dataset.clouds import Workspace  # noqa: E402
+from dockanywhere.core.dataset.simulated import SIM_ATTR  # noqa: E402
+from dockanywhere.core.sim.envs import CameraSetup, make_env  # noqa: E402
+from dockanywhere.core.sim.observe import contract_attrs  # noqa: E402
+from dockanywhere.core.sim.record import record  # noqa: E402
 from dockanywhere.core.sim.replay import BOUNDS_MARGIN_M, replay, source_crop  # noqa: E402
+from dockanywhere.core.tasks import task_spec  # noqa: E402
 
 TASK = "PickCube-v1"
 #: not ``sim record``'s camera (128 x 128, from +x +y) nor its crop

@@ -15,7 +15,6 @@ from dockanywhere.core.augment import AugmentConfig, AugmentError, augment, robo
 from dockanywhere.core.dataset import DatasetWriter, copy_dataset, open_dataset  # noqa: E402
 from dockanywhere.core.docks.feasibility import project  # noqa: E402
 from dockanywhere.core.docks.proposals import SampleSpec  # noqa: E402
-from dockanywhere.core.parsing.objects import LABEL_ROBOT  # noqa: E402
 from dockanywhere.core.robot.model import RobotModel  # noqa: E402
 from dockanywhere.core.sim.envs import make_env  # noqa: E402
 from dockanywhere.core.sim.replay import replay  # noqa: E402
@@ -25,7 +24,10 @@ from dockanywhere.core.synthesis.robot_points import (  # noqa: E402
     render_robot_points,
     surface_samples,
 )
-from dockanywhere.core.vocabulary import RobotPoints
+from dockanywhere.core.vocabulary import (
+    LABEL_ROBOT,  # noqa: E402
+    RobotPoints,
+)
 
 pytestmark = pytest.mark.slow
 TASK = "PickCube-v1"
