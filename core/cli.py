@@ -12,6 +12,7 @@ import os
 import sys
 from collections.abc import Callable
 
+from .request.flags import ints
 from .vocabulary import RefusalReason
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
@@ -111,7 +112,7 @@ def build_parser() -> Parser:
 
 
 def register(sub) -> dict[str, Handler]:
-    """``inspect``, ``augment``, ``plot`` and ``bench``."""
+    """``inspect``, ``augment``, ``fidelity``, ``plot`` and ``bench``."""
     p = sub.add_parser("inspect", help="episodes, segments, objects and source docks of a dataset")
     _add_source_args(p)
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -133,6 +134,15 @@ def register(sub) -> dict[str, Handler]:
         choices=["state", "agent_pos"],
         help="store the state rows as data/state or DP3's data/agent_pos (default: as the source)",
     )
+    p = sub.add_parser(
+        "fidelity",
+        help="each source episode at its own dock in every robot-points mode, against the source's own points",
+    )
+    _add_source_args(p)
+    p.add_argument("--episodes", type=ints, metavar="I,J,...", help="source episodes to measure (default: all)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--report", help="also write the JSON here")
+    p.add_argument("--no-progress", action="store_true")
     p = sub.add_parser("plot", help="draw a report's dock map")
     p.add_argument("report")
     p.add_argument("--out", required=True, help="PNG path")
@@ -140,7 +150,8 @@ def register(sub) -> dict[str, Handler]:
     _add_source_args(p)
     _add_augment_args(p)
     p.add_argument("--repeat", type=int, default=3)
-    return {"inspect": cmd_inspect, "augment": cmd_augment, "plot": cmd_plot, "bench": cmd_bench}
+    handlers = {"inspect": cmd_inspect, "augment": cmd_augment, "fidelity": cmd_fidelity}
+    return handlers | {"plot": cmd_plot, "bench": cmd_bench}
 
 
 def load_source(args):
@@ -233,6 +244,17 @@ def cmd_augment(args) -> int:
     n_rej = len(rep.rejected) - rep.refusals(RefusalReason.BUDGET, RefusalReason.SIMULATION)
     sim = f", {n_sim} failed in simulation" if validation is not None else ""
     print(f"wrote {args.out}: {len(rep.episodes)} episodes, {n_rej} docks refused{sim}, {rep.timing['total']:.2f} s")
+    return 0
+
+
+def cmd_fidelity(args) -> int:
+    from .atomic import write_json_atomic
+    from .augment.measure import format_fidelity, measure_fidelity
+
+    result = measure_fidelity(load_source(args), episodes=args.episodes, progress=not args.no_progress)
+    if args.report:
+        write_json_atomic(args.report, result, indent=1)
+    print(json.dumps(result, indent=1) if args.json else format_fidelity(result))
     return 0
 
 

@@ -183,3 +183,12 @@ def nearest_within(ref: np.ndarray, query: np.ndarray, radius: float) -> tuple[n
     if len(ref):
         d[fin], i[fin] = cKDTree(ref).query(query[fin], distance_upper_bound=radius)
     return d, i
+
+
+def chamfer_m(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric Chamfer distance (m) between ``(Na, 3)`` and ``(Nb, 3)``; NaN if either is empty."""
+    if len(a) == 0 or len(b) == 0:
+        return float("nan")
+    da = cKDTree(b).query(a)[0]
+    db = cKDTree(a).query(b)[0]
+    return 0.5 * (float(da.mean()) + float(db.mean()))

@@ -117,6 +117,31 @@ class SourceCalibration(ReportModel):
     warnings: list[str]
 
 
+class GroupFidelity(ReportModel):
+    """One label group of an output at its source's own dock against the source's own points, over the
+    measured frames: the median symmetric Chamfer (mm), the median sampling floor (mm, two samplings of
+    the source's own points), their ratio, and the fraction of frames where the group is in the source
+    but not in the output. None where the group had no points to compare in any measured frame."""
+
+    chamfer_mm: float | None
+    floor_mm: float | None
+    ratio: float | None
+    empty: float
+
+
+class SourceFidelity(ReportModel):
+    """How faithful each robot-points mode the source allows is at the source's own dock
+    (:mod:`.augment.fidelity`): per mode, per label group (``robot``, then each object by name); the
+    mode this source episode's outputs use and why."""
+
+    frames: list[int]
+    modes: dict[RobotPoints, dict[str, GroupFidelity]]
+    chosen: RobotPoints
+    why: str
+    #: the request named the mode (else it was chosen by this measurement)
+    asked: bool = False
+
+
 class SourceEpisodeReport(ReportModel):
     """What parsing found in one source episode, and what it cost."""
 
@@ -131,6 +156,8 @@ class SourceEpisodeReport(ReportModel):
     dock: Dock
     #: absent from reports written before the source's own dock was checked
     calibration: SourceCalibration | None = None
+    #: absent from reports written before fidelity was measured, and where the own dock has no actions
+    fidelity: SourceFidelity | None = None
     stages_ms: dict[str, float]
     wall_ms: float
     #: the main process's wall time for this source episode (with a pool: the interval between them)

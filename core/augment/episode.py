@@ -23,14 +23,15 @@ from ..docks.placements import check_placement, is_identity, object_motions, pla
 from ..docks.proposals import sample_docks
 from ..docks.visibility import episode_visibility
 from ..parsing.parse import ParsedEpisode, parse_episode
-from ..report import Refusal, SourceEpisodeReport
+from ..report import Refusal, SourceEpisodeReport, SourceFidelity
 from ..robot import CollisionChecker, RobotModel, SceneObstacles
 from ..robot.collision import points_in_spheres
 from ..synthesis.actions import GeneratedActions, check_steps, generate_actions
-from ..synthesis.observations import Synthesizer, SyntheticEpisode
+from ..synthesis.observations import FIDELITY, Synthesizer, SyntheticEpisode, robot_points_mode
 from ..timing import Timer
 from ..vocabulary import OwnDockCheck, RefusalReason, SegmentKind
 from .config import AugmentConfig
+from .fidelity import measured_frames, mode_fidelity, source_fidelity
 
 #: a dock is given up after this many refusals in a row for reasons of its own (not its placements'):
 #: more placements would only be refused again
@@ -101,8 +102,13 @@ class EpisodeAugmenter:
             crop=self.crop,
             robot_points=cfg.robot_points,
         )
+        self._own: Accepted | None = None
         with timer("calibrate"):
             self.calibration = self._calibrate()
+        with timer("fidelity"):
+            self.fidelity = self._fidelity()
+        if self.fidelity is not None and self.fidelity.chosen != self.synthesizer.mode:
+            self.synthesizer = replace(self.synthesizer, robot_points=self.fidelity.chosen)
         self.setup_s = timer.lap()
 
     def _calibrate(self) -> Calibration:
@@ -118,12 +124,35 @@ class EpisodeAugmenter:
         refusal, main = None, self.timer
         self.timer = Timer()  # the own dock's stages are the calibration's
         try:
-            self.try_dock(dock, render=False)
+            self._own = self.try_dock(dock, render=False)
         except Infeasible as e:
             refusal = e
         finally:
             self.timer = main
         return self.calibration.at_own_dock(refusal, self.attrs.camera is not None)
+
+    def _fidelity(self) -> SourceFidelity | None:
+        """Each robot-points mode the source allows, measured at the source's own dock against the source
+        (:mod:`.fidelity`), from the actions the calibration checked there; None where the own dock has
+        no actions (its replanning is refused)."""
+        own, self._own = self._own, None
+        dock = self.source_dock
+        try:
+            gen = own.actions if own is not None else self._replan(dock, None)
+        except Infeasible:
+            return None
+        best = robot_points_mode(self.synthesizer.has_joints, self.attrs.camera is not None)
+        frames = measured_frames(len(gen.source_frame))
+        src_xyz, src_labels = self.episode.point_cloud[..., :3], self.parsed.masks.labels
+        objects = dict(zip(self.parsed.objects.names, (int(v) for v in self.parsed.objects.labels), strict=True))
+        modes = {}
+        for mode in FIDELITY[: FIDELITY.index(best) + 1]:
+            if own is not None and own.episode.robot_points == mode:
+                syn = own.episode
+            else:
+                syn = replace(self.synthesizer, robot_points=mode)(gen, dock, defer_render=True)
+            modes[mode] = mode_fidelity(syn, gen.source_frame, frames, src_xyz, src_labels, objects)
+        return source_fidelity(frames, modes, self.cfg.robot_points)
 
     def _scene_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Obstacle points ``(P, 3)`` world m and their labels ``(P,)``: frame-0 points without the
@@ -388,6 +417,7 @@ def run_source_episode(
         | {
             "dock": rounded_dock(aug.source_dock),
             "calibration": aug.calibration.report(),
+            "fidelity": aug.fidelity,
             "stages_ms": {k: round(v * 1000, 3) for k, v in aug.setup_s.items()},
             "wall_ms": round((time.perf_counter() - t0) * 1000, 3),
         }

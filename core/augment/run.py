@@ -30,10 +30,11 @@ from ..timing import Timer
 from ..vocabulary import RefusalReason
 from .config import AugmentConfig, check_placement_names, robot_config_from_attrs
 from .episode import Accepted, Result, rounded_dock, run_source_episode
+from .fidelity import fidelity_warning
 
 # "write" runs on the writer thread, overlapping the next episode's work; the
 # main thread only waits ("write_wait") when the writer falls behind.
-STAGES = ("read", "parse", "calibrate", "replan", "synthesize", "visibility", "write_wait", "write")
+STAGES = ("read", "parse", "calibrate", "fidelity", "replan", "synthesize", "visibility", "write_wait", "write")
 
 #: ``on_progress(fraction, stage)``: the share of the job done, and the step it is in
 Progress = Callable[[float, str], None]
@@ -296,6 +297,8 @@ def _report(
 def _warnings(attrs, summaries: list[SourceEpisodeReport]) -> list[str]:
     """The report's warnings: the attribute's extension keys, then each source episode's own dock's."""
     own = [f"source episode {s.episode}: {w}" for s in summaries if s.calibration for w in s.calibration.warnings]
+    points = [(s.episode, fidelity_warning(s.fidelity)) for s in summaries if s.fidelity is not None]
+    own += [f"source episode {i}: {w}" for i, w in points if w]
     return [w for w in [attrs.extension_warning()] if w] + own
 
 

@@ -38,6 +38,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
+from dockanywhere.core.neighbours import chamfer_m
 from scipy.spatial import cKDTree
 
 GROUPS = ("all", "robot", "object")
@@ -49,15 +50,6 @@ def group_mask(labels: np.ndarray, group: str) -> np.ndarray:
     if group == "all":
         return np.ones(lab.shape, dtype=bool)
     return lab == 1 if group == "robot" else lab >= 2
-
-
-def chamfer_m(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric Chamfer distance (m) between ``(Na, 3)`` and ``(Nb, 3)``; NaN if either is empty."""
-    if len(a) == 0 or len(b) == 0:
-        return float("nan")
-    da = cKDTree(b).query(a)[0]
-    db = cKDTree(a).query(b)[0]
-    return 0.5 * (float(da.mean()) + float(db.mean()))
 
 
 @dataclass
