@@ -21,7 +21,10 @@ def _calibrated(source: SourceDataset, cfg: ParseConfig) -> list[dict]:
     for i in range(source.num_episodes):
         aug = EpisodeAugmenter(source, i, aug_cfg, robot, Timer())
         dock = [float(v) for v in aug.episode.base_pose]
-        out.append(aug.parsed.summary() | {"dock": dock, "calibration": aug.calibration.report()})
+        entry = aug.parsed.summary() | {"dock": dock, "calibration": aug.calibration.report()}
+        if aug.fidelity is not None:
+            entry["fidelity"] = aug.fidelity.to_json()
+        out.append(entry)
     return out
 
 
@@ -76,4 +79,6 @@ def format_inspection(info: dict) -> str:
         lines.append(f"    objects ({ep['object_method']}): {objs}; stage targets: {ep['stage_targets']}")
         if "calibration" in ep:
             lines += _calibration_lines(ep["calibration"])
+        if "fidelity" in ep:
+            lines.append(f"    robot points: {ep['fidelity']['why']}")
     return "\n".join(lines)
