@@ -31,7 +31,7 @@ from ..synthesis.observations import FIDELITY, Synthesizer, SyntheticEpisode, ro
 from ..timing import Timer
 from ..vocabulary import OwnDockCheck, RefusalReason, SegmentKind
 from .config import AugmentConfig
-from .fidelity import measured_frames, mode_fidelity, source_fidelity
+from .fidelity import OwnDockReference, measured_frames, source_fidelity
 
 #: a dock is given up after this many refusals in a row for reasons of its own (not its placements'):
 #: more placements would only be refused again
@@ -143,15 +143,17 @@ class EpisodeAugmenter:
             return None
         best = robot_points_mode(self.synthesizer.has_joints, self.attrs.camera is not None)
         frames = measured_frames(len(gen.source_frame))
-        src_xyz, src_labels = self.episode.point_cloud[..., :3], self.parsed.masks.labels
         objects = dict(zip(self.parsed.objects.names, (int(v) for v in self.parsed.objects.labels), strict=True))
+        reference = OwnDockReference(
+            self.episode.point_cloud[..., :3], self.parsed.masks.labels, gen.source_frame, frames, objects
+        )
         modes = {}
         for mode in FIDELITY[: FIDELITY.index(best) + 1]:
             if own is not None and own.episode.robot_points == mode:
                 syn = own.episode
             else:
                 syn = replace(self.synthesizer, robot_points=mode)(gen, dock, defer_render=True)
-            modes[mode] = mode_fidelity(syn, gen.source_frame, frames, src_xyz, src_labels, objects)
+            modes[mode] = reference.compare(syn)
         return source_fidelity(frames, modes, self.cfg.robot_points)
 
     def _scene_points(self) -> tuple[np.ndarray, np.ndarray]:

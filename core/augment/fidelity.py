@@ -60,12 +60,18 @@ def sampling_floor_m(points: np.ndarray) -> float:
 
 
 def group_fidelity(
-    out_xyz: np.ndarray, out_labels: np.ndarray, src_xyz: np.ndarray, src_labels: np.ndarray, label: int
+    out_xyz: np.ndarray,
+    out_labels: np.ndarray,
+    src_xyz: np.ndarray,
+    src_labels: np.ndarray,
+    label: int,
+    floor: np.ndarray,
 ) -> GroupFidelity:
     """One label group over the measured frames: output points ``out_xyz`` ``(F, N, 3)`` world m with
     ``out_labels`` ``(F, N)`` against the source's ``src_xyz`` ``(F, N', 3)`` / ``src_labels`` ``(F, N')``,
-    frame by frame (see :class:`~dockanywhere.core.report.GroupFidelity`)."""
-    chamfer, floor, empty, present = [], [], 0, 0
+    frame by frame, with the group's sampling floor per frame ``floor`` ``(F,)`` m (see
+    :class:`~dockanywhere.core.report.GroupFidelity`)."""
+    chamfer, floors, empty, present = [], [], 0, 0
     for t in range(len(out_xyz)):
         s = src_xyz[t][src_labels[t] == label]
         o = out_xyz[t][out_labels[t] == label]
@@ -76,9 +82,9 @@ def group_fidelity(
             empty += 1
             continue
         chamfer.append(chamfer_m(o, s))
-        floor.append(sampling_floor_m(s))
+        floors.append(floor[t])
     c = float(np.median(chamfer)) if chamfer else None
-    fl = [f for f in floor if np.isfinite(f)]
+    fl = [f for f in floors if np.isfinite(f)]
     f = float(np.median(fl)) if fl else None
     ratio = None if c is None or f is None or f <= 0 else round(c / f, 3)
     return GroupFidelity(
@@ -89,22 +95,37 @@ def group_fidelity(
     )
 
 
-def mode_fidelity(
-    syn: SyntheticEpisode,
-    source_frame: np.ndarray,
-    frames: np.ndarray,
-    src_xyz: np.ndarray,
-    src_labels: np.ndarray,
-    objects: Mapping[str, int],
-) -> dict[str, GroupFidelity]:
-    """Every group of one mode's own-dock output ``syn`` at output ``frames``: ``source_frame`` ``(T',)``
-    maps them to the source's ``src_xyz`` ``(T, N, 3)`` / ``src_labels`` ``(T, N)``; objects: name -> label.
-    Renders the measured frames of a rendered output that are not yet."""
-    syn.render(frames)
-    out_xyz, out_labels = syn.point_cloud[frames, :, :3], syn.point_label[frames]
-    s_xyz, s_labels = src_xyz[source_frame[frames]], src_labels[source_frame[frames]]
-    groups = {"robot": LABEL_ROBOT, **objects}
-    return {g: group_fidelity(out_xyz, out_labels, s_xyz, s_labels, lab) for g, lab in groups.items()}
+class OwnDockReference:
+    """The source's side of every mode's comparison, taken once per source episode: its points
+    ``src_xyz`` ``(T, N, 3)`` world m and labels ``src_labels`` ``(T, N)`` at the source frames
+    (``source_frame`` ``(T',)``) of the measured output ``frames``, the label groups (the robot, then
+    ``objects``: name -> label) and each group's sampling floor per measured frame."""
+
+    def __init__(
+        self,
+        src_xyz: np.ndarray,
+        src_labels: np.ndarray,
+        source_frame: np.ndarray,
+        frames: np.ndarray,
+        objects: Mapping[str, int],
+    ) -> None:
+        self.frames = frames
+        self.xyz, self.labels = src_xyz[source_frame[frames]], src_labels[source_frame[frames]]
+        self.groups = {"robot": LABEL_ROBOT, **objects}
+        self.floors = {
+            g: np.array([sampling_floor_m(x[lab == label]) for x, lab in zip(self.xyz, self.labels, strict=True)])
+            for g, label in self.groups.items()
+        }
+
+    def compare(self, syn: SyntheticEpisode) -> dict[str, GroupFidelity]:
+        """Every group of one mode's own-dock output ``syn`` at the measured frames; renders those of a
+        rendered output that are not yet."""
+        syn.render(self.frames)
+        out_xyz, out_labels = syn.point_cloud[self.frames, :, :3], syn.point_label[self.frames]
+        return {
+            g: group_fidelity(out_xyz, out_labels, self.xyz, self.labels, label, self.floors[g])
+            for g, label in self.groups.items()
+        }
 
 
 def choose_mode(

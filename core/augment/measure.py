@@ -36,18 +36,18 @@ def measure_fidelity(
             raise ValueError(f"episode {i}: the source has {source.num_episodes} episodes")
     cfg = cfg or AugmentConfig(sample=SampleSpec(count=1))
     robot = RobotModel(robot_config_from_attrs(source.attrs))
-    rows = []
+    rows, measured = [], []
     for i in tqdm(indices, unit="episode", desc="fidelity", disable=not progress):
         aug = EpisodeAugmenter(source, i, cfg, robot, Timer())
         f = aug.fidelity
+        measured.append(f)
         rows.append({"episode": i, "frames": len(aug.episode.state), "fidelity": None if f is None else f.to_json()})
-    return {"source": str(source.path), "episodes": rows, "summary": _summary([r["fidelity"] for r in rows])}
+    return {"source": str(source.path), "episodes": rows, "summary": _summary(measured)}
 
 
-def _summary(measured: list[dict | None]) -> dict:
+def _summary(measured: list[SourceFidelity | None]) -> dict:
     out: dict = {"modes": {}, "chosen": {}}
-    blocks = [SourceFidelity.model_validate(m) for m in measured if m is not None]
-    for b in blocks:
+    for b in (m for m in measured if m is not None):
         out["chosen"][b.chosen.value] = out["chosen"].get(b.chosen.value, 0) + 1
         for mode, groups in b.modes.items():
             for g, v in groups.items():
